@@ -1,0 +1,335 @@
+"""Algorithm 1 of the paper and the flight to the end.
+
+    while t₁ > ε:  regress → plan → fly v₁ for one step → step the world → measure
+    decide once:   proceed iff ρ ≤ E_risk^max and the worst case fits the energy left
+    then:          proceed → re-plan the rendezvous each step until captured, drop, land at S_L
+                   abort   → fly the last plan's abort path (PNR, then S_A)
+
+The mission sees the car only through the `World` protocol and never asks which world runs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from .planner import Plan, PlanInputs, RendezvousPlanner
+from .profile import HistoricalProfile
+from .regression import BayesianLinearRegression
+from .risk import Decision, RiskConfig, RISK_MEASURES, decide
+from .uas import UAS, UASConfig
+from .worlds.base import Observation, World
+
+Outcome = Literal["rendezvous", "abort", "failure"]
+Phase = Literal["deciding", "committed", "landing", "aborting", "done"]
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Loop settings: T_s and durations in s, distances in m."""
+
+    time_step_s: float = 1.0
+    warmup_steps: int = 30
+    capture_radius_m: float = 5.0
+    max_duration_s: float = 600.0
+    landing_tolerance_m: float = 1.0
+    learn: bool = True  # False: the posterior stays at the prior (the prior_only baseline)
+    check_risk: bool = True  # False: proceed whenever the nominal plan fits (risk_neutral)
+
+    def __post_init__(self) -> None:
+        if self.time_step_s <= 0 or self.max_duration_s <= 0:
+            raise ValueError("time_step_s and max_duration_s must be positive")
+        if self.warmup_steps < 0:
+            raise ValueError("warmup_steps must be non-negative")
+        if self.capture_radius_m <= 0 or self.landing_tolerance_m <= 0:
+            raise ValueError("capture_radius_m and landing_tolerance_m must be positive")
+
+
+@dataclass
+class _Leg:
+    """A straight flight at constant velocity (m/s) for a duration (s)."""
+
+    velocity_mps: np.ndarray
+    duration_s: float
+
+
+@dataclass
+class MissionResult:
+    summary: dict[str, Any]
+    log: list[dict[str, Any]] = field(default_factory=list)
+
+
+def home_speed_mps(distance_m: float, energy_J: float, mass_kg: float, alpha: float,
+                   max_speed_mps: float) -> float:
+    """The fastest speed ≤ v_max at which `distance_m` fits in `energy_J` (m/s).
+
+    E(v) = m·d·(v/2 + α/v) is convex in v; its larger root with E is the answer.  When no
+    speed fits, fly at the most economical one, √(2α), and let the battery decide.
+    """
+    econ = math.sqrt(2.0 * alpha) if alpha > 0 else max_speed_mps
+    md = mass_kg * max(distance_m, 1e-9)
+    disc = energy_J**2 - 2.0 * md**2 * alpha
+    if disc < 0:
+        return min(econ, max_speed_mps)
+    return float(min(max_speed_mps, (energy_J + math.sqrt(disc)) / md))
+
+
+class Mission:
+    """One rendezvous attempt.  Build it with all parts; `run()` returns summary and log."""
+
+    def __init__(
+        self,
+        world: World,
+        planner: RendezvousPlanner,
+        regression: BayesianLinearRegression,
+        profile: HistoricalProfile,
+        uas_config: UASConfig,
+        risk_config: RiskConfig,
+        config: MissionConfig,
+        theta_var_m2: float = 0.0,
+    ) -> None:
+        self.world = world
+        self.planner = planner
+        self.regression = regression
+        self.profile = profile
+        self.uas_config = uas_config
+        self.risk = risk_config
+        self.config = config
+        self.theta_var_m2 = theta_var_m2
+        self.uas = UAS.at_start(uas_config)
+
+    # -- measurements -----------------------------------------------------------------------
+    def _learn(self, obs: Observation) -> None:
+        if self.config.learn and obs.car_active:
+            self.regression.update(float(self.profile.mean(obs.car_time_s)), obs.theta_dot_meas_mps)
+
+    def _inputs(self, obs: Observation) -> PlanInputs:
+        return PlanInputs(
+            uas_xy_m=(float(self.uas.position_m[0]), float(self.uas.position_m[1])),
+            energy_available_J=self.uas.energy_J - self.uas_config.reserve_energy_J,
+            theta0_m=obs.theta_meas_m,
+            car_time_s=obs.car_time_s,
+            posterior=self.regression.posterior,
+            theta0_var_m2=self.theta_var_m2,
+        )
+
+    # -- flying -----------------------------------------------------------------------------
+    def _fly_legs(self, legs: list[_Leg], duration_s: float) -> None:
+        """Consume `duration_s` of a leg queue, in place; hover once it is empty."""
+        left = duration_s
+        while left > 1e-12 and legs:
+            leg = legs[0]
+            dt = min(left, leg.duration_s)
+            self.uas.fly(leg.velocity_mps, dt)
+            leg.duration_s -= dt
+            left -= dt
+            if leg.duration_s <= 1e-12:
+                legs.pop(0)
+        if left > 1e-12:
+            self.uas.fly(np.zeros(2), left)
+
+    def _fly_home(self, target_m: np.ndarray, duration_s: float) -> bool:
+        """Fly towards `target_m` as fast as the energy left allows; True once there."""
+        dist = float(np.hypot(*(target_m - self.uas.position_m)))
+        if dist <= self.config.landing_tolerance_m:
+            return True
+        speed = home_speed_mps(dist, self.uas.energy_J - self.uas_config.reserve_energy_J,
+                               self.uas.mass_kg, self.uas_config.hover_coeff_W_per_kg,
+                               self.uas_config.max_speed_mps)
+        self.uas.fly_towards(target_m, speed, duration_s)
+        return float(np.hypot(*(target_m - self.uas.position_m))) <= self.config.landing_tolerance_m
+
+    @staticmethod
+    def _abort_legs(plan: Plan, flown_s: float) -> list[_Leg]:
+        """The plan's abort path (to the PNR, then to S_A) less what has been flown of leg 1."""
+        t1_left = max(plan.durations_s[0] - flown_s, 0.0)
+        return [_Leg(plan.velocities_mps[0].copy(), t1_left),
+                _Leg(plan.velocities_mps[3].copy(), float(plan.durations_s[3]))]
+
+    # -- the loop ---------------------------------------------------------------------------
+    def run(self) -> MissionResult:
+        c = self.config
+        ts = c.time_step_s
+        log: list[dict[str, Any]] = []
+        obs = self.world.reset()
+        self._learn(obs)
+        for _ in range(c.warmup_steps):
+            obs = self.world.step()
+            self._learn(obs)
+        world_t0 = obs.world_time_s
+
+        phase: Phase = "deciding"
+        decision: Decision | None = None
+        decision_time: float | None = None
+        outcome: Outcome | None = None
+        reason = ""
+        last_plan: Plan | None = None  # last feasible plan of the deciding phase
+        flown_since_plan = 0.0
+        commit_plan: Plan | None = None
+        legs: list[_Leg] = []
+        capture_time: float | None = None
+        safety_violations = 0
+        target_home = np.asarray(self.uas_config.abort_m, dtype=float)
+        landing = np.asarray(self.uas_config.landing_m, dtype=float)
+        k = 0
+        while True:
+            t = k * ts
+            plan: Plan | None = None
+            rho = math.nan
+            car_prev = np.asarray(obs.car_xy_m, dtype=float)
+
+            if phase == "deciding":
+                if not obs.car_active:
+                    phase, reason = "aborting", f"car left the route ({obs.event}) before the decision"
+                    decision = Decision("abort", math.nan, math.nan, reason)
+                    decision_time = t
+                    legs = self._abort_legs(last_plan, flown_since_plan) if last_plan else []
+                else:
+                    plan = self.planner.solve(self._inputs(obs))
+                    if plan.ok:
+                        last_plan, flown_since_plan = plan, 0.0
+                        rho = RISK_MEASURES[self.risk.measure](plan, self.world.path, self.uas_config,
+                                                               self.risk.confidence_z)
+                        energy_avail = self.uas.energy_J - self.uas_config.reserve_energy_J
+                        if plan.abort_energy_J > energy_avail + 1e-6:
+                            safety_violations += 1
+                        if plan.decision_time_s <= self.planner.config.decision_time_s:
+                            decision = decide(plan, self.world.path, self.uas_config, self.risk,
+                                              energy_avail, check_risk=c.check_risk)
+                            decision_time = t
+                            if decision.action == "proceed":
+                                phase = "committed"
+                            else:
+                                phase, reason = "aborting", decision.reason
+                                legs = self._abort_legs(plan, 0.0)
+                    elif last_plan is not None:
+                        phase = "aborting"
+                        reason = f"planner failed ({plan.status}); flying the last safe abort path"
+                        decision = Decision("abort", math.nan, math.nan, reason)
+                        decision_time = t
+                        legs = self._abort_legs(last_plan, flown_since_plan)
+                    else:
+                        phase = "aborting"
+                        reason = f"no feasible rendezvous plan at the start ({plan.status})"
+                        decision = Decision("abort", math.nan, math.nan, reason)
+                        decision_time = t
+
+            if phase == "committed":
+                if not obs.car_active:
+                    phase, reason = "aborting", f"car left the route ({obs.event}) before the rendezvous"
+                    legs = []
+                else:
+                    cplan = self.planner.solve(self._inputs(obs), committed=True)
+                    if plan is None:
+                        plan = cplan
+                    if cplan.ok:
+                        commit_plan = cplan
+                    elif commit_plan is None or t - (decision_time or 0.0) > commit_plan.rendezvous_time_s + ts:
+                        phase, reason = "aborting", f"rendezvous lost ({cplan.status})"
+                        legs = []
+
+            # -- act for one step -----------------------------------------------------------
+            uas_prev = self.uas.position_m.copy()
+            if phase == "deciding" and plan is not None and plan.ok:
+                self.uas.fly(plan.velocities_mps[0], ts)
+                flown_since_plan += ts
+            elif phase == "committed" and commit_plan is not None:
+                # Leg 2 of the latest feasible commit plan; hover at the point if it is shorter.
+                self._fly_legs([_Leg(commit_plan.velocities_mps[1], float(commit_plan.durations_s[1]))], ts)
+            elif phase == "landing":
+                if self._fly_home(landing, ts):
+                    phase, outcome = "done", "rendezvous"
+                    reason = reason or "parcel delivered; landed at S_L"
+            elif phase == "aborting":
+                # The planned abort path while it lasts, then (or without one) straight home.
+                if legs:
+                    self._fly_legs(legs, ts)
+                elif self._fly_home(target_home, ts):
+                    phase, outcome = "done", "abort"
+                if phase == "aborting" and not legs and np.hypot(
+                        *(target_home - self.uas.position_m)) <= c.landing_tolerance_m:
+                    phase, outcome = "done", "abort"
+
+            row = self._row(t, obs, plan, rho, phase)
+            log.append(row)
+
+            if self.uas.depleted:
+                outcome, reason = "failure", "battery depleted"
+                break
+            if phase == "done":
+                break
+            if t + ts > c.max_duration_s:
+                outcome, reason = "failure", f"not landed within {c.max_duration_s:.0f} s"
+                break
+
+            obs = self.world.step()
+            self._learn(obs)
+            k += 1
+
+            if phase == "committed" and obs.car_active:
+                if _closest_approach(uas_prev, self.uas.position_m, car_prev,
+                                     np.asarray(obs.car_xy_m, dtype=float)) <= c.capture_radius_m:
+                    capture_time = (k) * ts
+                    self.uas.position_m = np.asarray(obs.car_xy_m, dtype=float).copy()
+                    self.uas.carrying_parcel = False
+                    phase = "landing"
+
+        summary = {
+            "outcome": outcome,
+            "decision": decision.action if decision else None,
+            "decision_time_s": decision_time,
+            "rho_at_decision_J": _finite_or_none(decision.rho_J) if decision else None,
+            "worst_case_energy_J": _finite_or_none(decision.worst_case_energy_J) if decision else None,
+            "energy_left_J": float(self.uas.energy_J),
+            "min_energy_J": float(self.uas.min_energy_J),
+            "rendezvous_time_s": capture_time,
+            "mission_time_s": float(k * ts),
+            "reason": reason,
+            "safety_violations": safety_violations,
+            "world_time_offset_s": world_t0,
+        }
+        return MissionResult(summary, log)
+
+    def _row(self, t: float, obs: Observation, plan: Plan | None, rho: float, phase: str) -> dict:
+        nan = math.nan
+        row: dict[str, Any] = {
+            "time_s": t,
+            "world_time_s": obs.world_time_s,
+            "car_time_s": obs.car_time_s,
+            "phase": phase,
+            "uas_x_m": float(self.uas.position_m[0]),
+            "uas_y_m": float(self.uas.position_m[1]),
+            "energy_J": float(self.uas.energy_J),
+            "car_theta_true_m": obs.theta_true_m,
+            "car_theta_meas_m": obs.theta_meas_m,
+            "car_theta_dot_meas_mps": obs.theta_dot_meas_mps,
+            "car_x_m": obs.car_xy_m[0],
+            "car_y_m": obs.car_xy_m[1],
+            "car_active": obs.car_active,
+            "pred_theta_mean_m": plan.rendezvous_theta_m if plan else nan,
+            "pred_theta_var_m2": plan.rendezvous_var_m2 if plan else nan,
+            "rho_J": rho,
+            "plan_ok": bool(plan.ok) if plan else False,
+            "solver_status": plan.status if plan else "",
+            "solve_time_ms": plan.solve_time_s * 1e3 if plan else nan,
+        }
+        for i in range(4):
+            row[f"t{i + 1}_s"] = float(plan.durations_s[i]) if plan else nan
+            row[f"E{i + 1}_J"] = float(plan.energies_J[i]) if plan else nan
+        return row
+
+
+def _closest_approach(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> float:
+    """Least distance (m) between two points moving linearly from *0 to *1 over one step."""
+    d0 = a0 - b0
+    dd = (a1 - a0) - (b1 - b0)
+    denom = float(dd @ dd)
+    s = 0.0 if denom < 1e-12 else float(np.clip(-(d0 @ dd) / denom, 0.0, 1.0))
+    return float(np.hypot(*(d0 + s * dd)))
+
+
+def _finite_or_none(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
