@@ -18,7 +18,7 @@ import numpy as np
 
 from .planner import Plan, PlanInputs, RendezvousPlanner
 from .profile import HistoricalProfile
-from .regression import BayesianLinearRegression
+from .regression import BayesianLinearRegression, Posterior
 from .risk import Decision, RiskConfig, RISK_MEASURES, decide
 from .uas import UAS, UASConfig
 from .worlds.base import Observation, World
@@ -36,8 +36,6 @@ class MissionConfig:
     capture_radius_m: float = 5.0
     max_duration_s: float = 600.0
     landing_tolerance_m: float = 1.0
-    learn: bool = True  # False: the posterior stays at the prior (the prior_only baseline)
-    check_risk: bool = True  # False: proceed whenever the nominal plan fits (risk_neutral)
 
     def __post_init__(self) -> None:
         if self.time_step_s <= 0 or self.max_duration_s <= 0:
@@ -58,8 +56,13 @@ class _Leg:
 
 @dataclass
 class MissionResult:
+    """summary: the summary.json entries; log: one row per step; samples: the (θ̇_h, θ̇_meas)
+    pairs learned from (m/s); posteriors: the posterior at decision and at the end."""
+
     summary: dict[str, Any]
     log: list[dict[str, Any]] = field(default_factory=list)
+    samples: list[tuple[float, float]] = field(default_factory=list)
+    posteriors: dict[str, Posterior] = field(default_factory=dict)
 
 
 def home_speed_mps(distance_m: float, energy_J: float, mass_kg: float, alpha: float,
@@ -100,11 +103,14 @@ class Mission:
         self.config = config
         self.theta_var_m2 = theta_var_m2
         self.uas = UAS.at_start(uas_config)
+        self.samples: list[tuple[float, float]] = []
 
     # -- measurements -----------------------------------------------------------------------
     def _learn(self, obs: Observation) -> None:
-        if self.config.learn and obs.car_active:
-            self.regression.update(float(self.profile.mean(obs.car_time_s)), obs.theta_dot_meas_mps)
+        if self.planner.config.learns and obs.car_active:
+            h = float(self.profile.mean(obs.car_time_s))
+            self.regression.update(h, obs.theta_dot_meas_mps)
+            self.samples.append((h, obs.theta_dot_meas_mps))
 
     def _inputs(self, obs: Observation) -> PlanInputs:
         return PlanInputs(
@@ -171,6 +177,7 @@ class Mission:
         commit_plan: Plan | None = None
         legs: list[_Leg] = []
         capture_time: float | None = None
+        posterior_at_decision: Posterior | None = None
         safety_violations = 0
         target_home = np.asarray(self.uas_config.abort_m, dtype=float)
         landing = np.asarray(self.uas_config.landing_m, dtype=float)
@@ -198,8 +205,10 @@ class Mission:
                             safety_violations += 1
                         if plan.decision_time_s <= self.planner.config.decision_time_s:
                             decision = decide(plan, self.world.path, self.uas_config, self.risk,
-                                              energy_avail, check_risk=c.check_risk)
+                                              energy_avail,
+                                              check_risk=self.planner.config.checks_risk)
                             decision_time = t
+                            posterior_at_decision = self.regression.posterior
                             if decision.action == "proceed":
                                 phase = "committed"
                             else:
@@ -291,7 +300,10 @@ class Mission:
             "safety_violations": safety_violations,
             "world_time_offset_s": world_t0,
         }
-        return MissionResult(summary, log)
+        posteriors = {"final": self.regression.posterior}
+        if posterior_at_decision is not None:
+            posteriors["decision"] = posterior_at_decision
+        return MissionResult(summary, log, self.samples, posteriors)
 
     def _row(self, t: float, obs: Observation, plan: Plan | None, rho: float, phase: str) -> dict:
         nan = math.nan

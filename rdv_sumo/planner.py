@@ -57,6 +57,16 @@ class PlannerConfig:
         if self.max_iterations < 1:
             raise ValueError("max_iterations must be at least 1")
 
+    @property
+    def learns(self) -> bool:
+        """False for the prior_only baseline: the posterior stays at the prior."""
+        return self.kind != "prior_only"
+
+    @property
+    def checks_risk(self) -> bool:
+        """False for the risk_neutral baseline: proceed whenever the nominal plan fits."""
+        return self.kind != "risk_neutral"
+
 
 @dataclass(frozen=True)
 class PlanInputs:

@@ -309,3 +309,49 @@ def make_psi(basis: Basis, profile: HistoricalProfile, horizon_s: float, step_s:
         return QuadraturePsi(basis, profile, grid)
     grid = np.arange(0.0, horizon_s + step_s, step_s)
     return QuadraturePsi(basis, profile, grid)
+
+
+# ----------------------------------------------------------------------------------------------
+# Configuration
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RegressionConfig:
+    """Basis and prior.  Prior: w ~ N(prior_mean, prior_variance·I); speeds in m/s.
+
+    `prior_mean` is empty for a zero mean, else one value per basis function.
+    """
+
+    basis: str = "polynomial"  # polynomial | rff
+    degree: int = 1
+    prior_mean: tuple[float, ...] = ()
+    prior_variance: float = 200.0
+    rff_features: int = 20
+    rff_lengthscale_mps: float = 5.0
+    rff_signal_std_mps: float = 1.0
+    rff_seed: int = 0
+
+    __optional__ = ("rff_features", "rff_lengthscale_mps", "rff_signal_std_mps", "rff_seed")
+
+    def __post_init__(self) -> None:
+        if self.basis not in ("polynomial", "rff"):
+            raise ValueError("basis must be 'polynomial' or 'rff'")
+        if self.degree < 1:
+            raise ValueError("degree must be at least 1")
+        if self.prior_variance <= 0:
+            raise ValueError("prior_variance must be positive")
+        if self.prior_mean and len(self.prior_mean) != self.make_basis().dim:
+            raise ValueError(f"prior_mean needs {self.make_basis().dim} values for this basis, "
+                             f"or none for a zero mean")
+
+    def make_basis(self) -> Basis:
+        if self.basis == "rff":
+            return RandomFourierBasis(self.rff_features, self.rff_lengthscale_mps,
+                                      self.rff_signal_std_mps, self.rff_seed)
+        return PolynomialBasis(self.degree)
+
+    def prior(self) -> Posterior:
+        dim = self.make_basis().dim
+        mean = np.array(self.prior_mean, dtype=float) if self.prior_mean else np.zeros(dim)
+        return Posterior(mean, self.prior_variance * np.eye(dim), 0)

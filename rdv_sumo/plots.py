@@ -1,0 +1,90 @@
+"""Figures like the paper's: energy per segment with ρ, UAS–car distance, and the regression fit."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never needs a display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from .mission import MissionResult  # noqa: E402
+from .regression import Basis  # noqa: E402
+
+
+def _mark_decision(ax: Any, summary: dict[str, Any]) -> None:
+    t = summary.get("decision_time_s")
+    if t is not None:
+        ax.axvline(t, color="0.4", ls=":", lw=1)
+        ax.annotate(f"decide: {summary.get('decision')}", (t, ax.get_ylim()[1]), fontsize=8,
+                    xytext=(3, -12), textcoords="offset points")
+
+
+def energy_figure(log: pd.DataFrame, summary: dict[str, Any], max_risk_J: float,
+                  reserve_J: float) -> Any:
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    t = log["time_s"]
+    for i, label in enumerate(["E₁ (to PNR)", "E₂ (to RDV)", "E₃ (to landing)", "E₄ (abort)"]):
+        ax.plot(t, log[f"E{i + 1}_J"], lw=1, label=label)
+    ax.plot(t, log["E1_J"] + log["E2_J"] + log["E3_J"], "k-", lw=1.6, label="E₁+E₂+E₃")
+    ax.plot(t, log["E1_J"] + log["E4_J"], "k--", lw=1.2, label="E₁+E₄")
+    ax.plot(t, log["energy_J"] - reserve_J, color="tab:green", lw=2, label="available")
+    ax.plot(t, log["rho_J"], color="tab:red", lw=1.6, label="downside potential ρ")
+    ax.axhline(max_risk_J, color="tab:red", ls="--", lw=1, label="threshold")
+    ax.set_xlabel("mission time (s)")
+    ax.set_ylabel("energy (J)")
+    ax.set_yscale("symlog", linthresh=100)
+    _mark_decision(ax, summary)
+    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    ax.set_title(f"{summary.get('scenario')} seed {summary.get('seed')}: {summary.get('outcome')}")
+    return fig
+
+
+def distance_figure(log: pd.DataFrame, summary: dict[str, Any]) -> Any:
+    fig, ax = plt.subplots(figsize=(6.4, 3.0))
+    d = np.hypot(log["uas_x_m"] - log["car_x_m"], log["uas_y_m"] - log["car_y_m"])
+    ax.plot(log["time_s"], d, "k-")
+    ax.set_xlabel("mission time (s)")
+    ax.set_ylabel("UAS–car distance (m)")
+    _mark_decision(ax, summary)
+    return fig
+
+
+def fit_figure(result: MissionResult, basis: Basis) -> Any:
+    fig, ax = plt.subplots(figsize=(5.0, 3.6))
+    if result.samples:
+        h, y = np.array(result.samples).T
+        ax.plot(h, y, ".", color="0.5", ms=4, label="measurements")
+        grid = np.linspace(h.min() - 1, h.max() + 1, 200)
+        phi = basis.phi(grid)
+        for (name, post), color in zip(sorted(result.posteriors.items()), ["tab:blue", "tab:orange"]):
+            mean = phi @ post.mean
+            sd = np.sqrt(np.einsum("ij,jk,ik->i", phi, post.cov, phi))
+            ax.plot(grid, mean, color=color, label=f"posterior mean ({name}, n={post.samples})")
+            ax.fill_between(grid, mean - 2 * sd, mean + 2 * sd, color=color, alpha=0.2)
+        ax.plot(grid, grid, "k:", lw=1, label="θ̇_d = θ̇_h")
+    ax.set_xlabel("historical speed θ̇_h (m/s)")
+    ax.set_ylabel("driver speed θ̇_d (m/s)")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def mission_figures(result: MissionResult, basis: Basis, max_risk_J: float,
+                    reserve_J: float) -> dict[str, Any]:
+    """The figures of one mission, by file name."""
+    if not result.log:
+        return {}
+    log = pd.DataFrame(result.log)
+    return {
+        "energy.png": energy_figure(log, result.summary, max_risk_J, reserve_J),
+        "distance.png": distance_figure(log, result.summary),
+        "fit.png": fit_figure(result, basis),
+    }
+
+
+def close(figures: dict[str, Any]) -> None:
+    for fig in figures.values():
+        plt.close(fig)
