@@ -18,8 +18,10 @@ class MeasurementModel:
     position_noise_std_m: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.speed_noise_std_mps <= 0 or self.position_noise_std_m < 0:
-            raise ValueError("speed noise must be positive and position noise non-negative")
+        if self.speed_noise_std_mps <= 0:
+            raise ValueError("speed_noise_std_mps must be > 0")
+        if self.position_noise_std_m < 0:
+            raise ValueError("position_noise_std_m must be >= 0")
 
     def measure(
         self, theta_m: float, theta_dot_mps: float, rng: np.random.Generator

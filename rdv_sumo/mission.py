@@ -75,7 +75,7 @@ def home_speed_mps(distance_m: float, energy_J: float, mass_kg: float, alpha: fl
     econ = math.sqrt(2.0 * alpha) if alpha > 0 else max_speed_mps
     md = mass_kg * max(distance_m, 1e-9)
     disc = energy_J**2 - 2.0 * md**2 * alpha
-    if disc < 0:
+    if energy_J <= 0 or disc < 0:
         return min(econ, max_speed_mps)
     return float(min(max_speed_mps, (energy_J + math.sqrt(disc)) / md))
 

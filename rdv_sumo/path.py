@@ -129,4 +129,11 @@ class PolylinePath:
         return ca.interpolant("road", "bspline", [grid], xy.ravel(order="C"))
 
     def position_ca(self, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
-        return self._spline(theta)
+        # The spline is zero outside [0, L]; extend the end segments as numpy does, so a
+        # rendezvous predicted past the end of the route stays on its line.
+        p0, p1 = ca.DM(self.points_m[0]), ca.DM(self.points_m[-1])
+        d0, d1 = (ca.DM(self.tangent(0.0)), ca.DM(self.tangent(self.length_m)))
+        before = p0 + d0 * theta
+        after = p1 + d1 * (theta - self.length_m)
+        return ca.if_else(theta < 0, before,
+                          ca.if_else(theta > self.length_m, after, self._spline(theta)))

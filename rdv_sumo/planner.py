@@ -52,8 +52,10 @@ class PlannerConfig:
             raise ValueError("dwell_time_s must lie in (0, horizon_s)")
         if self.decision_time_s < self.dwell_time_s:
             raise ValueError("decision_time_s (ε) must be at least dwell_time_s (t_c)")
-        if self.variance_weight < 0 or self.decision_time_weight < 0:
-            raise ValueError("cost weights must be non-negative")
+        if self.variance_weight < 0:
+            raise ValueError("variance_weight must be >= 0")
+        if self.decision_time_weight < 0:
+            raise ValueError("decision_time_weight must be >= 0")
         if self.max_iterations < 1:
             raise ValueError("max_iterations must be at least 1")
 
@@ -147,8 +149,11 @@ class RendezvousPlanner:
         self.problem = build_problem(config, uas, path, psi, basis_dim)
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
         self._reference = make_solver(self.problem, "ipopt", config.max_iterations)
+        self._bounds = {flag: self._make_bounds(flag) for flag in (False, True)}
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._warm_committed = False
+        self._warm_time_s = 0.0
+        self._warm_source = ""
 
     # -- parameters -------------------------------------------------------------------------
     def parameters(self, inputs: PlanInputs) -> np.ndarray:
@@ -165,6 +170,11 @@ class RendezvousPlanner:
 
     def bounds(self, committed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Box bounds on z and constraint bounds; commit mode pins t₁ = 0, v₁ = 0."""
+        return self._bounds[committed][:4]
+
+    def _make_bounds(self, committed: bool) -> tuple[np.ndarray, ...]:
+        """(lbx, ubx, lbg, ubg, lo, hi): lo/hi are the stacked bounds widened by the
+        feasibility tolerance, so checking a solution is two vector comparisons."""
         c, vmax = self.config, self.uas.max_speed_mps
         lbx = np.concatenate([np.full(2 * _N_SEG, -vmax), np.full(_N_SEG, c.dwell_time_s)])
         ubx = np.concatenate([np.full(2 * _N_SEG, vmax), np.full(_N_SEG, c.horizon_s)])
@@ -173,7 +183,8 @@ class RendezvousPlanner:
             lbx[[0, 1, 8]] = 0.0
             ubx[[0, 1, 8]] = 0.0
             ubg[self.problem.abort_rows] = np.inf
-        return lbx, ubx, lbg, ubg
+        lo, hi = np.concatenate([lbx, lbg]), np.concatenate([ubx, ubg])
+        return lbx, ubx, lbg, ubg, lo - _slack(lo), hi + _slack(hi)
 
     # -- initial guess ----------------------------------------------------------------------
     def initial_guess(self, inputs: PlanInputs, committed: bool = False) -> np.ndarray:
@@ -212,24 +223,35 @@ class RendezvousPlanner:
         lbx, ubx, lbg, ubg = self.bounds(committed)
         bounds = dict(p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         have_warm = warm and self._warm is not None and self._warm_committed == committed
-        attempts: list[tuple[str, dict]] = []
+        attempts: list[tuple[str, dict | None]] = []
         if have_warm:
-            start = dict(x0=self._warm[0], lam_x0=self._warm[1], lam_g0=self._warm[2])
+            assert self._warm is not None
+            z_shifted = self._shifted_warm_start(inputs.car_time_s - self._warm_time_s, committed)
             if self.config.solver == "sqp":
+                start = dict(x0=z_shifted)
+                # Ipopt's multipliers mislead the SQP line search (seen as stalls); only the
+                # SQP's own are worth reusing.
+                if self._warm_source == "sqp":
+                    start.update(lam_x0=self._warm[1], lam_g0=self._warm[2])
                 attempts.append(("sqp", start))
-            attempts.append(("ipopt", {"x0": self._warm[0]}))
-        attempts.append(("ipopt", {"x0": self.initial_guess(inputs, committed)}))
+            attempts.append(("ipopt", {"x0": z_shifted}))
+        attempts.append(("ipopt", None))  # None: the heuristic guess, made only if needed
         elapsed, plan = 0.0, None
         for name, start in attempts:
             solver = self._solver if name == "sqp" else self._reference
             t_start = time.perf_counter()
+            if start is None:
+                start = {"x0": self.initial_guess(inputs, committed)}
             sol = solver(**bounds, **start)
             elapsed += time.perf_counter() - t_start
-            plan = self._plan_from(name, sol, solver.stats(), elapsed, committed, bounds)
+            plan = self._plan_from(name, sol, solver.stats(), elapsed, committed, bounds,
+                                   inputs.theta0_var_m2)
             if plan.ok:
                 self._warm = (np.array(sol["x"]).ravel(), np.array(sol["lam_x"]).ravel(),
                               np.array(sol["lam_g"]).ravel())
                 self._warm_committed = committed
+                self._warm_time_s = inputs.car_time_s
+                self._warm_source = name
                 break
         assert plan is not None
         return plan
@@ -237,38 +259,56 @@ class RendezvousPlanner:
     def reset(self) -> None:
         self._warm = None
 
+    def _shifted_warm_start(self, elapsed_s: float, committed: bool) -> np.ndarray:
+        """The last solution moved forward by the time since it was computed (the usual MPC
+        shift): the segment being flown is that much shorter, the rest is unchanged."""
+        assert self._warm is not None
+        z = self._warm[0].copy()
+        k = 2 * _N_SEG + (1 if committed else 0)  # t₂ after the commit, t₁ before
+        z[k] = max(z[k] - elapsed_s, self.config.dwell_time_s)
+        return z
+
     def _plan_from(self, name: str, sol: dict, stats: dict, elapsed: float, committed: bool,
-                   bounds: dict) -> Plan:
+                   bounds: dict, extra_var_m2: float) -> Plan:
         z = np.array(sol["x"]).ravel()
-        g = np.array(sol["g"]).ravel()
-        ok = bool(stats.get("success", False)) and constraints_hold(z, g, bounds, 1e-6)
+        x = np.concatenate([z, np.array(sol["g"]).ravel()])
+        lo, hi = self._bounds[committed][4:]
+        # Trust no solver's word alone: the solution must satisfy every row (NaN fails too).
+        ok = bool(stats.get("success", False)) and bool(np.all(x >= lo) and np.all(x <= hi))
         status = f"{name}:{stats.get('return_status', '')}"
         return plan_from_solution(self.problem, z, bounds["p"], ok, status, elapsed,
-                                  int(stats.get("iter_count", 0)), committed)
+                                  int(stats.get("iter_count", 0)), committed, extra_var_m2)
 
 
-def constraints_hold(z: np.ndarray, g: np.ndarray, bounds: dict, tol: float) -> bool:
+_FEAS_TOL = 1e-6
+
+
+def _slack(bound: np.ndarray, tol: float = _FEAS_TOL) -> np.ndarray:
+    """Feasibility tolerance for each bound: absolute below 1, relative above."""
+    return tol * np.maximum(1.0, np.abs(np.where(np.isfinite(bound), bound, 0.0)))
+
+
+def constraints_hold(z: np.ndarray, g: np.ndarray, bounds: dict, tol: float = _FEAS_TOL) -> bool:
     """Every bound and constraint holds to `tol`, relative to bounds above 1 (and no NaN)."""
-
-    def within(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
-        scale_lo = tol * np.maximum(1.0, np.abs(np.where(np.isfinite(lo), lo, 0.0)))
-        scale_hi = tol * np.maximum(1.0, np.abs(np.where(np.isfinite(hi), hi, 0.0)))
-        return bool(np.all(x >= lo - scale_lo) and np.all(x <= hi + scale_hi))
-
-    return bool(np.all(np.isfinite(z)) and np.all(np.isfinite(g))
-                and within(z, bounds["lbx"], bounds["ubx"]) and within(g, bounds["lbg"], bounds["ubg"]))
+    x = np.concatenate([z, g])
+    lo = np.concatenate([bounds["lbx"], bounds["lbg"]])
+    hi = np.concatenate([bounds["ubx"], bounds["ubg"]])
+    return bool(np.all(x >= lo - _slack(lo, tol)) and np.all(x <= hi + _slack(hi, tol)))
 
 
 def plan_from_solution(problem: _Problem, z: np.ndarray, p: np.ndarray, ok: bool, status: str,
-                       elapsed: float, iterations: int, committed: bool) -> Plan:
-    xw, energies, theta_r, var, obj = problem.evaluate(z, p)
+                       elapsed: float, iterations: int, committed: bool,
+                       extra_var_m2: float = 0.0) -> Plan:
+    """A Plan from decision variables z and parameters p; `extra_var_m2` is Var[θ₀], which
+    adds to the predicted variance but not to the OCP (it is a constant there)."""
+    xw, energies, theta_r, var, obj = problem.evaluate.call([z, p])
     vel = z[: 2 * _N_SEG].reshape(_N_SEG, 2)
     arrays = [np.array(p[:2]), np.array(xw).T.copy(), vel.copy(), z[2 * _N_SEG:].copy(),
               np.array(energies).ravel()]
     for a in arrays:
         a.flags.writeable = False
-    return Plan(ok, status, *arrays, float(theta_r), float(var), float(obj), elapsed,
-                iterations, committed)
+    return Plan(ok, status, *arrays, float(theta_r), float(var) + extra_var_m2, float(obj),
+                elapsed, iterations, committed)
 
 
 def build_problem(config: PlannerConfig, uas: UASConfig, path: Path, psi: Psi, dim: int) -> _Problem:

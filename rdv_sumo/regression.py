@@ -290,7 +290,13 @@ class QuadraturePsi:
         return self._at(np.atleast_1d(np.asarray(t_s, dtype=float)), self._cum)
 
     def cumulative_ca(self, t: ca.SX) -> ca.SX:
-        return self._spline(t)
+        # The spline is zero outside its grid; continue Ψ there with the held speed, as numpy does.
+        g0, g1 = float(self.t_grid_s[0]), float(self.t_grid_s[-1])
+        phi0 = ca.DM(self.basis.phi(self._h[0])[0])
+        phi1 = ca.DM(self.basis.phi(self._h[-1])[0])
+        before = ca.DM(self._cum[0]) + phi0 * (t - g0)
+        after = ca.DM(self._cum[-1]) + phi1 * (t - g1)
+        return ca.if_else(t < g0, before, ca.if_else(t > g1, after, self._spline(t)))
 
 
 def make_psi(basis: Basis, profile: HistoricalProfile, horizon_s: float, step_s: float = 1.0) -> Psi:
@@ -301,8 +307,9 @@ def make_psi(basis: Basis, profile: HistoricalProfile, horizon_s: float, step_s:
     if isinstance(profile, LinearDecayProfile):
         return ClosedFormPsi(basis, profile)
     if isinstance(profile, TabulatedProfile):
-        knots = profile.t_s[(profile.t_s > 0.0) & (profile.t_s < horizon_s)]
-        grid = np.unique(np.concatenate([[min(0.0, profile.t_s[0])], knots, [horizon_s]]))
+        start = min(0.0, float(profile.t_s[0]))
+        knots = profile.t_s[(profile.t_s >= start) & (profile.t_s < horizon_s)]
+        grid = np.unique(np.concatenate([[start, 0.0], knots, [horizon_s]]))
         # Knots of the table, at least every step_s, so the spline follows Ψ closely.
         fine = np.arange(grid[0], grid[-1] + step_s, step_s)
         grid = np.unique(np.concatenate([grid, fine[fine <= grid[-1]]]))

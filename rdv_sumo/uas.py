@@ -25,11 +25,16 @@ class UASConfig:
 
     def __post_init__(self) -> None:
         if self.max_speed_mps <= 0:
-            raise ValueError("max_speed_mps must be positive")
+            raise ValueError("max_speed_mps must be > 0")
+        if self.initial_energy_J <= 0:
+            raise ValueError("initial_energy_J must be > 0")
         if not 0 <= self.reserve_energy_J < self.initial_energy_J:
             raise ValueError("reserve_energy_J must lie in [0, initial_energy_J)")
-        if self.hover_coeff_W_per_kg < 0 or self.loaded_mass_kg <= 0 or self.unloaded_mass_kg <= 0:
-            raise ValueError("masses must be positive and the hover coefficient non-negative")
+        if self.hover_coeff_W_per_kg < 0:
+            raise ValueError("hover_coeff_W_per_kg must be >= 0")
+        for name in ("loaded_mass_kg", "unloaded_mass_kg"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0")
 
     @property
     def segment_masses_kg(self) -> tuple[float, float, float, float]:

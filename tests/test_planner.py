@@ -1,0 +1,340 @@
+"""The rendezvous OCP on the paper's scenario, checked independently in numpy."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rdv_sumo.path import LinePath
+from rdv_sumo.planner import (
+    PlanInputs,
+    PlannerConfig,
+    RendezvousPlanner,
+    constraints_hold,
+    make_solver,
+)
+from rdv_sumo.profile import LinearDecayProfile
+from rdv_sumo.regression import BayesianLinearRegression, PolynomialBasis, Posterior, make_psi, psi
+from rdv_sumo.uas import UASConfig
+
+PROFILE = LinearDecayProfile(10.0, 200.0)
+BASIS = PolynomialBasis(1)
+SIGMA = 3.0
+TOL = 1e-6
+
+
+def make_planner(config: PlannerConfig | None = None, uas: UASConfig | None = None):
+    uas = uas or UASConfig()
+    table = make_psi(BASIS, PROFILE, horizon_s=1000.0)
+    return RendezvousPlanner(config or PlannerConfig(), uas, LinePath(), table, BASIS.dim)
+
+
+def warm_regression(seed: int = 0) -> tuple[BayesianLinearRegression, np.random.Generator]:
+    """Prior N(0, 200 I) and 30 samples of 1.1·θ̇_h(t) + N(0, 3²) at t = −30 … −1."""
+    rng = np.random.default_rng(seed)
+    blr = BayesianLinearRegression(BASIS, Posterior(np.zeros(2), 200.0 * np.eye(2), 0), SIGMA)
+    t = np.arange(-30.0, 0.0)
+    h = PROFILE.mean(t)
+    blr.update_many(h, 1.1 * h + rng.normal(0.0, SIGMA, t.size))
+    return blr, rng
+
+
+def first_inputs(blr: BayesianLinearRegression) -> PlanInputs:
+    return PlanInputs(uas_xy_m=(500.0, 0.0), energy_available_J=7900.0, theta0_m=0.0,
+                      car_time_s=0.0, posterior=blr.posterior)
+
+
+def energy(v: np.ndarray, t: float, m: float, alpha: float = 1.0) -> float:
+    return (m * float(v @ v) / 2.0 + alpha * m) * t
+
+
+def check_plan(planner: RendezvousPlanner, inputs: PlanInputs, plan, committed: bool = False,
+               tol: float = TOL) -> None:
+    """Every constraint of the OCP, recomputed from the plan's velocities and durations."""
+    assert plan.ok, plan.status
+    uas, cfg = planner.uas, planner.config
+    v = np.asarray(plan.velocities_mps, dtype=float)
+    t = np.asarray(plan.durations_s, dtype=float)
+    x0 = np.asarray(inputs.uas_xy_m, dtype=float)
+    np.testing.assert_array_equal(plan.start_m, x0)
+    x1 = x0 + v[0] * t[0]
+    x2 = x1 + v[1] * t[1]
+    x3 = x2 + v[2] * t[2]
+    x4 = x1 + v[3] * t[3]
+    np.testing.assert_allclose(plan.waypoints_m, np.array([x1, x2, x3, x4]), rtol=0, atol=1e-9)
+
+    # rendezvous: θ_R = θ₀ + μᵀψ(t₀, t₀ + t₁ + t₂), and p(θ_R) = x₁ + v₂t₂
+    ps = psi(planner.psi, inputs.car_time_s, inputs.car_time_s + t[0] + t[1])[0]
+    theta_r = inputs.theta0_m + inputs.posterior.mean @ ps
+    assert plan.rendezvous_theta_m == pytest.approx(theta_r, rel=1e-9, abs=1e-9)
+    var = ps @ inputs.posterior.cov @ ps
+    assert plan.rendezvous_var_m2 == pytest.approx(var, rel=1e-9, abs=1e-9)
+    np.testing.assert_allclose(x2, planner.path.position(theta_r), rtol=0, atol=tol)
+    # landing and abort endpoints
+    np.testing.assert_allclose(x3, uas.landing_m, rtol=0, atol=tol)
+    np.testing.assert_allclose(x4, uas.abort_m, rtol=0, atol=tol)
+    # ‖vᵢ‖ ≤ v_max (the OCP bounds ‖v‖², so allow tol on the square)
+    assert np.all(np.einsum("ij,ij->i", v, v) <= uas.max_speed_mps**2 + tol)
+    # dwell and horizon
+    if committed:
+        assert t[0] == 0.0
+        np.testing.assert_array_equal(v[0], [0.0, 0.0])
+        assert np.all(t[1:] >= cfg.dwell_time_s - tol)
+    else:
+        assert np.all(t >= cfg.dwell_time_s - tol)
+    assert np.all(t <= cfg.horizon_s + tol * cfg.horizon_s)
+    assert t[0] + t[1] + t[2] <= cfg.horizon_s * (1 + tol)
+    if not committed:
+        assert t[0] + t[3] <= cfg.horizon_s * (1 + tol)
+    # energies: the formula, and the budget
+    m = uas.segment_masses_kg
+    a = uas.hover_coeff_W_per_kg
+    e = np.array([energy(v[i], t[i], m[i], a) for i in range(4)])
+    np.testing.assert_allclose(plan.energies_J, e, rtol=1e-12, atol=1e-9)
+    budget = inputs.energy_available_J
+    assert e[0] + e[1] + e[2] <= budget + tol * max(1.0, abs(budget))
+    if not committed:
+        assert e[0] + e[3] <= budget + tol * max(1.0, abs(budget))
+    assert plan.mission_energy_J == pytest.approx(e[:3].sum(), rel=1e-12)
+    assert plan.abort_energy_J == pytest.approx(e[0] + e[3], rel=1e-12)
+    # cost: w_var·Var + t₂ + t₃ − w_t₁·t₁
+    w_var = 0.0 if cfg.kind == "risk_neutral" else cfg.variance_weight
+    f = w_var * var + t[1] + t[2] - cfg.decision_time_weight * t[0]
+    assert plan.objective == pytest.approx(f, rel=1e-9, abs=1e-9)
+    assert plan.decision_time_s == t[0]
+    assert plan.rendezvous_time_s == pytest.approx(t[0] + t[1])
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return make_planner()
+
+
+@pytest.fixture
+def fresh_planner(planner):
+    planner.reset()
+    return planner
+
+
+def test_first_plan_satisfies_every_constraint(fresh_planner):
+    blr, _ = warm_regression(0)
+    inputs = first_inputs(blr)
+    plan = fresh_planner.solve(inputs)
+    check_plan(fresh_planner, inputs, plan)
+    # the shape of the paper's solution: a long t₁ to learn, meeting the car ahead of it
+    assert plan.decision_time_s > 10.0
+    assert plan.rendezvous_theta_m > 0.0
+    assert not plan.committed
+    for arr in (plan.velocities_mps, plan.durations_s, plan.energies_J, plan.waypoints_m):
+        assert not arr.flags.writeable
+
+
+def test_problem_layout(planner):
+    blr, _ = warm_regression(0)
+    inputs = first_inputs(blr)
+    p = planner.parameters(inputs)
+    assert p.shape == (planner.problem.n_param,)
+    assert p.size == 2 + 3 + 2 + 2 + 4 + 2 + 2 + 2
+    lbx, ubx, lbg, ubg = planner.bounds(False)
+    vmax = planner.uas.max_speed_mps
+    np.testing.assert_array_equal(lbx, [-vmax] * 8 + [1.0] * 4)
+    np.testing.assert_array_equal(ubx, [vmax] * 8 + [200.0] * 4)
+    assert lbg.shape == ubg.shape == (14,)
+    lbx_c, ubx_c, _, ubg_c = planner.bounds(True)
+    assert lbx_c[0] == ubx_c[0] == lbx_c[1] == ubx_c[1] == lbx_c[8] == ubx_c[8] == 0.0
+    assert np.all(np.isinf(ubg_c[planner.problem.abort_rows]))
+    np.testing.assert_array_equal(ubg[planner.problem.abort_rows], [200.0, 0.0])
+    # the bounds of the built problem are not modified by commit mode
+    np.testing.assert_array_equal(planner.bounds(False)[3], ubg)
+
+
+def test_initial_guess_is_within_the_box(planner):
+    blr, _ = warm_regression(0)
+    inputs = first_inputs(blr)
+    for committed in (False, True):
+        z = planner.initial_guess(inputs, committed)
+        lbx, ubx, _, _ = planner.bounds(committed)
+        assert z.shape == (12,)
+        assert np.all(np.isfinite(z))
+        assert np.all(z[8:] >= lbx[8:]) and np.all(z[8:] <= ubx[8:])
+
+
+def _step(x, e, theta, t, plan, blr, rng):
+    """The UAS flies v₁ for 1 s, the car advances (Euler), a noisy speed is learned."""
+    v = np.asarray(plan.velocities_mps[0])
+    x = x + v * 1.0
+    e = e - energy(v, 1.0, 1.0)
+    theta = theta + 1.1 * float(PROFILE.mean(t)) * 1.0
+    t = t + 1.0
+    h = float(PROFILE.mean(t))
+    blr.update(h, 1.1 * h + rng.normal(0.0, SIGMA))
+    return x, e, theta, t
+
+
+def _cold_ipopt(planner, inputs, committed=False):
+    solver = make_solver(planner.problem, "ipopt")
+    lbx, ubx, lbg, ubg = planner.bounds(committed)
+    sol = solver(x0=planner.initial_guess(inputs, committed), p=planner.parameters(inputs),
+                 lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    assert solver.stats()["success"], solver.stats()["return_status"]
+    return np.array(sol["x"]).ravel(), float(sol["f"])
+
+
+def test_warm_started_plan_matches_a_cold_ipopt_solve(fresh_planner):
+    planner = fresh_planner
+    blr, rng = warm_regression(0)
+    x, e, theta, t = np.array([500.0, 0.0]), 8000.0, 0.0, 0.0
+    checked = 0
+    for _ in range(10):
+        inputs = PlanInputs(tuple(x), e - 100.0, theta, t, blr.posterior)
+        plan = planner.solve(inputs)  # warm after the first step
+        check_plan(planner, inputs, plan)
+        z_cold, f_cold = _cold_ipopt(planner, inputs)
+        z = np.concatenate([plan.velocities_mps.ravel(), plan.durations_s])
+        assert plan.objective == pytest.approx(f_cold, rel=1e-6)
+        # Legs 1–3 and t₁..t₃ are unique; the abort leg (v₄, t₄) carries no cost, so any
+        # feasible one is optimal and the two solvers may legitimately pick different ones.
+        unique = [0, 1, 2, 3, 4, 5, 8, 9, 10]
+        np.testing.assert_allclose(z[unique], z_cold[unique], rtol=0, atol=1e-4)
+        checked += plan.status.startswith("sqp")
+        x, e, theta, t = _step(x, e, theta, t, plan, blr, rng)
+    assert checked >= 1  # the fast warm solver was exercised at least once
+
+
+def test_receding_horizon_sequence_stays_feasible(fresh_planner):
+    planner = fresh_planner
+    blr, rng = warm_regression(1)
+    x, e, theta, t = np.array([500.0, 0.0]), 8000.0, 0.0, 0.0
+    t1 = []
+    for _ in range(15):
+        inputs = PlanInputs(tuple(x), e - 100.0, theta, t, blr.posterior)
+        plan = planner.solve(inputs)
+        check_plan(planner, inputs, plan)
+        # what the UAS will fly next step is within its limits
+        assert np.hypot(*plan.velocities_mps[0]) <= planner.uas.max_speed_mps + 1e-6
+        t1.append(plan.decision_time_s)
+        x, e, theta, t = _step(x, e, theta, t, plan, blr, rng)
+    # t₁ shrinks about one second per second as the UAS closes in (Algorithm 1's stop rule)
+    assert t1[-1] < t1[0] - 10.0
+    assert np.all(np.diff(t1) < 0.5)
+
+
+def test_commit_mode_pins_t1_and_v1_to_zero(fresh_planner):
+    planner = fresh_planner
+    blr, rng = warm_regression(2)
+    x, e, theta, t = np.array([500.0, 0.0]), 8000.0, 0.0, 0.0
+    for _ in range(5):
+        inputs = PlanInputs(tuple(x), e - 100.0, theta, t, blr.posterior)
+        plan = planner.solve(inputs)
+        x, e, theta, t = _step(x, e, theta, t, plan, blr, rng)
+    inputs = PlanInputs(tuple(x), e - 100.0, theta, t, blr.posterior)
+    plan = planner.solve(inputs, committed=True)
+    assert plan.committed
+    assert plan.durations_s[0] == 0.0
+    np.testing.assert_array_equal(plan.velocities_mps[0], [0.0, 0.0])
+    assert plan.energies_J[0] == 0.0
+    np.testing.assert_array_equal(plan.waypoints_m[0], x)
+    check_plan(planner, inputs, plan, committed=True)
+    # a second committed solve (warm from the committed one) agrees with cold Ipopt
+    plan2 = planner.solve(inputs, committed=True)
+    check_plan(planner, inputs, plan2, committed=True)
+    _, f_cold = _cold_ipopt(planner, inputs, committed=True)
+    assert plan2.objective == pytest.approx(f_cold, rel=1e-6)
+    # going back to deciding mode does not reuse the committed warm start
+    plan3 = planner.solve(inputs)
+    check_plan(planner, inputs, plan3)
+
+
+def test_infeasible_problem_returns_not_ok_without_raising(fresh_planner):
+    planner = fresh_planner
+    blr, _ = warm_regression(0)
+    inputs = dataclasses.replace(first_inputs(blr), energy_available_J=1.0)
+    plan = planner.solve(inputs)
+    assert plan.ok is False
+    assert isinstance(plan.status, str) and plan.status
+    # the planner is still usable afterwards
+    good = first_inputs(blr)
+    check_plan(planner, good, planner.solve(good))
+    # also with a warm start in place
+    assert planner.solve(inputs).ok is False
+    check_plan(planner, good, planner.solve(good))
+
+
+def test_unreachable_car_is_infeasible(fresh_planner):
+    """The car far beyond what 200 s at v_max can reach: no plan, no exception."""
+    blr, _ = warm_regression(0)
+    inputs = dataclasses.replace(first_inputs(blr), uas_xy_m=(5000.0, -4000.0))
+    assert fresh_planner.solve(inputs).ok is False
+
+
+def test_ipopt_only_planner_gives_the_same_plan():
+    blr, _ = warm_regression(0)
+    inputs = first_inputs(blr)
+    a = make_planner(PlannerConfig(solver="ipopt"))
+    b = make_planner()
+    pa, pb = a.solve(inputs), b.solve(inputs)
+    check_plan(a, inputs, pa)
+    assert pa.status.startswith("ipopt")
+    assert pa.objective == pytest.approx(pb.objective, rel=1e-6)
+    pa2 = a.solve(inputs)  # warm, still Ipopt
+    assert pa2.status.startswith("ipopt")
+    assert pa2.objective == pytest.approx(pa.objective, rel=1e-6)
+
+
+def test_risk_neutral_ignores_the_variance():
+    blr, _ = warm_regression(0)
+    inputs = first_inputs(blr)
+    planner = make_planner(PlannerConfig(kind="risk_neutral"))
+    assert planner.parameters(inputs)[-2] == 0.0
+    plan = planner.solve(inputs)
+    check_plan(planner, inputs, plan)
+    t = plan.durations_s
+    assert plan.objective == pytest.approx(t[1] + t[2] - t[0], rel=1e-9)
+
+
+def test_rendezvous_variance_includes_theta0_variance(fresh_planner):
+    blr, _ = warm_regression(0)
+    base = first_inputs(blr)
+    noisy = dataclasses.replace(base, theta0_var_m2=25.0)
+    p0 = fresh_planner.solve(base)
+    fresh_planner.reset()
+    p1 = fresh_planner.solve(noisy)
+    # a constant in the cost: same plan, variance larger by Var(θ₀)
+    np.testing.assert_allclose(p1.durations_s[:3], p0.durations_s[:3], atol=1e-6)
+    assert p1.rendezvous_var_m2 == pytest.approx(p0.rendezvous_var_m2 + 25.0, rel=1e-9)
+
+
+# ----------------------------------------------------------------------------------------------
+# constraints_hold and configuration
+# ----------------------------------------------------------------------------------------------
+
+
+def test_constraints_hold_tolerance_is_relative_above_one():
+    bounds = dict(lbx=np.array([0.0, -np.inf]), ubx=np.array([1.0, np.inf]),
+                  lbg=np.array([-np.inf, 0.0]), ubg=np.array([1000.0, 0.0]))
+    z = np.array([0.5, 3.0])
+    assert constraints_hold(z, np.array([1000.0, 0.0]), bounds, 1e-6)
+    assert constraints_hold(z, np.array([1000.0009, 0.0]), bounds, 1e-6)  # 1e-6·1000
+    assert not constraints_hold(z, np.array([1000.0011, 0.0]), bounds, 1e-6)
+    assert constraints_hold(z, np.array([0.0, 9e-7]), bounds, 1e-6)  # absolute below 1
+    assert not constraints_hold(z, np.array([0.0, 1.1e-6]), bounds, 1e-6)
+    assert not constraints_hold(np.array([1.0000011, 0.0]), np.zeros(2), bounds, 1e-6)
+    assert not constraints_hold(np.array([np.nan, 0.0]), np.zeros(2), bounds, 1e-6)
+    assert not constraints_hold(z, np.array([np.nan, 0.0]), bounds, 1e-6)
+
+
+@pytest.mark.parametrize("kwargs", [
+    dict(dwell_time_s=0.0), dict(dwell_time_s=300.0), dict(decision_time_s=0.5),
+    dict(variance_weight=-1.0), dict(decision_time_weight=-0.1), dict(max_iterations=0),
+])
+def test_planner_config_validation(kwargs):
+    with pytest.raises(ValueError):
+        PlannerConfig(**kwargs)
+
+
+def test_planner_config_flags():
+    assert PlannerConfig().learns and PlannerConfig().checks_risk
+    assert not PlannerConfig(kind="prior_only").learns
+    assert not PlannerConfig(kind="risk_neutral").checks_risk
