@@ -69,6 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--gui", action="store_true", help="show the mission in sumo-gui")
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.set_defaults(func=cmd_run)
+
+    from . import batch, history, report
+
+    for module in (history, batch, report):
+        module.add_cli(sub)
     return parser
 
 

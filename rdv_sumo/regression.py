@@ -338,12 +338,16 @@ class RegressionConfig:
     rff_lengthscale_mps: float = 5.0
     rff_signal_std_mps: float = 1.0
     rff_seed: int = 0
+    prior_source: str = "config"  # config: the values above | history: fitted from SUMO probes
 
-    __optional__ = ("rff_features", "rff_lengthscale_mps", "rff_signal_std_mps", "rff_seed")
+    __optional__ = ("rff_features", "rff_lengthscale_mps", "rff_signal_std_mps", "rff_seed",
+                    "prior_source")
 
     def __post_init__(self) -> None:
         if self.basis not in ("polynomial", "rff"):
             raise ValueError("basis must be 'polynomial' or 'rff'")
+        if self.prior_source not in ("config", "history"):
+            raise ValueError("prior_source must be 'config' or 'history'")
         if self.degree < 1:
             raise ValueError("degree must be at least 1")
         if self.prior_variance <= 0:

@@ -330,8 +330,13 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
     uas = resolve_uas(scenario, world)
     m = scenario.mission
     basis = scenario.regression.make_basis()
-    regression = BayesianLinearRegression(basis, scenario.regression.prior(),
-                                          scenario.measurement.speed_noise_std_mps)
+    if scenario.regression.prior_source == "history":
+        from .history import prior_for_mission
+
+        prior = prior_for_mission(scenario, world, basis)
+    else:
+        prior = scenario.regression.prior()
+    regression = BayesianLinearRegression(basis, prior, scenario.measurement.speed_noise_std_mps)
     # ψ must cover every time a plan may query: warm-up, the whole mission and a horizon.
     horizon = m.warmup_steps * m.time_step_s + m.max_duration_s + scenario.planner.horizon_s + 60.0
     psi = make_psi(basis, profile, horizon, m.time_step_s)

@@ -1,0 +1,10 @@
+"""Placeholder: `rdv-sumo history` is being built."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_cli(sub: argparse._SubParsersAction) -> None:
+    """Register the `history` subcommand."""
+    return None
