@@ -206,7 +206,7 @@ class Mission:
                         if plan.decision_time_s <= self.planner.config.decision_time_s:
                             decision = decide(plan, self.world.path, self.uas_config, self.risk,
                                               energy_avail,
-                                              check_risk=self.planner.config.checks_risk)
+                                              rule=self.planner.config.decision_rule)
                             decision_time = t
                             posterior_at_decision = self.regression.posterior
                             if decision.action == "proceed":

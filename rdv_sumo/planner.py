@@ -65,9 +65,12 @@ class PlannerConfig:
         return self.kind != "prior_only"
 
     @property
-    def checks_risk(self) -> bool:
-        """False for the risk_neutral baseline: proceed whenever the nominal plan fits."""
-        return self.kind != "risk_neutral"
+    def decision_rule(self) -> str:
+        """How t₁ ≤ ε is decided: "risk" (ρ ≤ E_risk^max and the worst case fits, the paper),
+        "nominal" (the mean plan fits: risk_neutral, and prior_only, which has no spread to
+        bound), "worst_case" (the worst case fits: robust)."""
+        return {"risk_neutral": "nominal", "prior_only": "nominal",
+                "robust": "worst_case"}.get(self.kind, "risk")
 
 
 @dataclass(frozen=True)
@@ -140,13 +143,15 @@ class RendezvousPlanner:
         path: Path,
         psi: Psi,
         basis_dim: int,
+        confidence_z: float = 1.96,
     ) -> None:
         self.config = config
         self.uas = uas
         self.path = path
         self.psi = psi
         self.dim = basis_dim
-        self.problem = build_problem(config, uas, path, psi, basis_dim)
+        self.confidence_z = confidence_z
+        self.problem = build_problem(config, uas, path, psi, basis_dim, confidence_z)
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
         self._reference = make_solver(self.problem, "ipopt", config.max_iterations)
         self._bounds = {flag: self._make_bounds(flag) for flag in (False, True)}
@@ -242,9 +247,15 @@ class RendezvousPlanner:
             t_start = time.perf_counter()
             if start is None:
                 start = {"x0": self.initial_guess(inputs, committed)}
-            sol = solver(**bounds, **start)
+            try:
+                sol = solver(**bounds, **start)
+                stats = solver.stats()
+            except RuntimeError:
+                # CasADi raises from deep inside on some failed QPs; that is a failed attempt.
+                elapsed += time.perf_counter() - t_start
+                continue
             elapsed += time.perf_counter() - t_start
-            plan = self._plan_from(name, sol, solver.stats(), elapsed, committed, bounds,
+            plan = self._plan_from(name, sol, stats, elapsed, committed, bounds,
                                    inputs.theta0_var_m2)
             if plan.ok:
                 self._warm = (np.array(sol["x"]).ravel(), np.array(sol["lam_x"]).ravel(),
@@ -253,8 +264,14 @@ class RendezvousPlanner:
                 self._warm_time_s = inputs.car_time_s
                 self._warm_source = name
                 break
-        assert plan is not None
+        if plan is None:  # every attempt raised
+            plan = self._failed_plan(inputs, committed, elapsed)
         return plan
+
+    def _failed_plan(self, inputs: PlanInputs, committed: bool, elapsed: float) -> Plan:
+        z = self.initial_guess(inputs, committed)
+        return plan_from_solution(self.problem, z, self.parameters(inputs), False,
+                                  "solver raised", elapsed, 0, committed, inputs.theta0_var_m2)
 
     def reset(self) -> None:
         self._warm = None
@@ -311,8 +328,13 @@ def plan_from_solution(problem: _Problem, z: np.ndarray, p: np.ndarray, ok: bool
                 elapsed, iterations, committed)
 
 
-def build_problem(config: PlannerConfig, uas: UASConfig, path: Path, psi: Psi, dim: int) -> _Problem:
-    """The one place the OCP is written down."""
+def build_problem(config: PlannerConfig, uas: UASConfig, path: Path, psi: Psi, dim: int,
+                  confidence_z: float = 1.96) -> _Problem:
+    """The one place the OCP is written down.
+
+    The `robust` variant adds rows that make legs 2 and 3 fit the energy and the speed limit
+    for a rendezvous at either end of the confidence bound, θ_R ± z·√Var, not just at the mean.
+    """
     z = ca.SX.sym("z", _NZ)
     v = [z[2 * i: 2 * i + 2] for i in range(_N_SEG)]
     t = [z[2 * _N_SEG + i] for i in range(_N_SEG)]
@@ -348,12 +370,24 @@ def build_problem(config: PlannerConfig, uas: UASConfig, path: Path, psi: Psi, d
     g_speed = [ca.dot(vi, vi) for vi in v]
     g_mission = [t[0] + t[1] + t[2], energies[0] + energies[1] + energies[2] - e_avail]
     g_abort = [t[0] + t[3], energies[0] + energies[3] - e_avail]
-    g = ca.vertcat(*g_eq, *g_speed, *g_mission, *g_abort)
-
     vmax2 = uas.max_speed_mps**2
-    lbg = np.concatenate([np.zeros(6), np.zeros(4), [-np.inf, -np.inf], [-np.inf, -np.inf]])
+    g_robust = []
+    if config.kind == "robust":
+        sd = ca.sqrt(var + 1e-9)  # the offset keeps the derivative finite at zero variance
+        for sign in (-1.0, 1.0):
+            end = path.position_ca(theta_r + sign * confidence_z * sd)
+            d2 = ca.sumsqr(end - x1)
+            d3 = ca.sumsqr(s_land - end)
+            e2 = masses[1] * d2 / (2.0 * t[1]) + alpha * masses[1] * t[1]
+            e3 = masses[2] * d3 / (2.0 * t[2]) + alpha * masses[2] * t[2]
+            g_robust += [energies[0] + e2 + e3 - e_avail,
+                         d2 - vmax2 * t[1] ** 2, d3 - vmax2 * t[2] ** 2]
+    g = ca.vertcat(*g_eq, *g_speed, *g_mission, *g_abort, *g_robust)
+
+    lbg = np.concatenate([np.zeros(6), np.zeros(4), [-np.inf, -np.inf], [-np.inf, -np.inf],
+                          np.full(len(g_robust), -np.inf)])
     ubg = np.concatenate([np.zeros(6), np.full(4, vmax2), [config.horizon_s, 0.0],
-                          [config.horizon_s, 0.0]])
+                          [config.horizon_s, 0.0], np.zeros(len(g_robust))])
     abort_rows = np.array([12, 13])
     # Scale the cost so one unit is comparable to a second of flight; Var is in m².
     f = w_var * var + t[1] + t[2] - w_t1 * t[0]

@@ -180,6 +180,13 @@ class BayesianLinearRegression:
         return phi @ self._mean, np.einsum("ij,jk,ik->i", phi, self._cov, phi)
 
 
+def profile_weights(basis: Basis, speeds_mps: np.ndarray) -> np.ndarray:
+    """Weights w with wᵀφ(h) ≈ h over `speeds_mps` (least squares; exact for polynomials):
+    the driver who drives exactly like history, i.e. the historical profile alone."""
+    h = np.asarray(speeds_mps, dtype=float)
+    return np.linalg.lstsq(basis.phi(h), h, rcond=None)[0]
+
+
 def predict_position(
     posterior: Posterior, theta0_m: float, psi: np.ndarray, theta0_var_m2: float = 0.0
 ) -> tuple[float, float]:

@@ -86,20 +86,25 @@ class Decision:
 
 
 def decide(plan: Plan, path: Path, uas: UASConfig, config: RiskConfig,
-           energy_available_J: float, check_risk: bool = True) -> Decision:
+           energy_available_J: float, rule: str = "risk") -> Decision:
     """Proceed iff ρ ≤ E_risk^max and the worst case inside the bound fits the energy left.
 
-    `check_risk=False` (the risk-neutral baseline) proceeds whenever the nominal plan fits.
+    rule "nominal" (risk-neutral baseline): proceed whenever the mean plan fits;
+    rule "worst_case" (robust baseline): proceed whenever the worst case fits, whatever ρ.
     """
     rho = RISK_MEASURES[config.measure](plan, path, uas, config.confidence_z)
     worst = worst_case_mission_energy_J(plan, path, uas, config.confidence_z)
-    if not check_risk:
-        fits = plan.mission_energy_J <= energy_available_J
+    def fits_in(energy_J: float) -> bool:
+        # the planner meets its energy rows to a relative 1e-6; do not undo that here
+        return energy_J <= energy_available_J + 1e-6 * max(1.0, abs(energy_available_J))
+
+    if rule == "nominal":
+        fits = fits_in(plan.mission_energy_J)
         return Decision("proceed" if fits else "abort", rho, worst,
                         "nominal plan fits" if fits else "nominal plan exceeds the energy left")
-    if rho > config.max_risk_J:
+    if rule == "risk" and rho > config.max_risk_J:
         return Decision("abort", rho, worst, f"risk {rho:.0f} J above threshold {config.max_risk_J:.0f} J")
-    if worst > energy_available_J:
+    if not fits_in(worst):
         return Decision("abort", rho, worst,
                         f"worst case {worst:.0f} J exceeds the {energy_available_J:.0f} J left")
     return Decision("proceed", rho, worst, f"risk {rho:.0f} J within threshold {config.max_risk_J:.0f} J")

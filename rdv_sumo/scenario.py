@@ -18,11 +18,14 @@ from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any, Literal
 
+import numpy as np
+
 from .measurement import MeasurementModel
 from .mission import Mission, MissionConfig, MissionResult
 from .planner import PlannerConfig, RendezvousPlanner
 from .profile import HistoricalProfile, LinearDecayProfile
-from .regression import BayesianLinearRegression, RegressionConfig, make_psi
+from .regression import (BayesianLinearRegression, Posterior, RegressionConfig, make_psi,
+                         profile_weights)
 from .risk import RiskConfig
 from .uas import UASConfig
 from .worlds.base import World, WorldError
@@ -330,7 +333,12 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
     uas = resolve_uas(scenario, world)
     m = scenario.mission
     basis = scenario.regression.make_basis()
-    if scenario.regression.prior_source == "history":
+    if scenario.planner.kind == "prior_only":
+        # No learning: predict with the historical profile itself, and no weight uncertainty.
+        speeds = np.asarray(profile.mean(np.arange(0.0, m.max_duration_s, m.time_step_s)))
+        w_h = profile_weights(basis, np.linspace(speeds.min() - 1.0, speeds.max() + 1.0, 50))
+        prior = Posterior(w_h, 1e-9 * np.eye(basis.dim), 0)
+    elif scenario.regression.prior_source == "history":
         from .history import prior_for_mission
 
         prior = prior_for_mission(scenario, world, basis)
@@ -340,7 +348,8 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
     # ψ must cover every time a plan may query: warm-up, the whole mission and a horizon.
     horizon = m.warmup_steps * m.time_step_s + m.max_duration_s + scenario.planner.horizon_s + 60.0
     psi = make_psi(basis, profile, horizon, m.time_step_s)
-    planner = RendezvousPlanner(scenario.planner, uas, world.path, psi, basis.dim)
+    planner = RendezvousPlanner(scenario.planner, uas, world.path, psi, basis.dim,
+                                scenario.risk.confidence_z)
     return Mission(world, planner, regression, profile, uas, scenario.risk, m,
                    theta_var_m2=scenario.measurement.position_noise_std_m**2)
 

@@ -335,6 +335,8 @@ def test_planner_config_validation(kwargs):
 
 
 def test_planner_config_flags():
-    assert PlannerConfig().learns and PlannerConfig().checks_risk
+    assert PlannerConfig().learns and PlannerConfig().decision_rule == "risk"
     assert not PlannerConfig(kind="prior_only").learns
-    assert not PlannerConfig(kind="risk_neutral").checks_risk
+    assert PlannerConfig(kind="prior_only").decision_rule == "nominal"
+    assert PlannerConfig(kind="risk_neutral").decision_rule == "nominal"
+    assert PlannerConfig(kind="robust").decision_rule == "worst_case"

@@ -148,9 +148,9 @@ def test_decide_without_risk_check_uses_only_the_nominal_plan(plan):
     worst = worst_case_mission_energy_J(plan, ROAD, UAS_CFG, Z)
     between = 0.5 * (worst + plan.mission_energy_J)
     assert decide(plan, ROAD, UAS_CFG, strict, between).action == "abort"
-    d = decide(plan, ROAD, UAS_CFG, strict, between, check_risk=False)
+    d = decide(plan, ROAD, UAS_CFG, strict, between, rule="nominal")
     assert d.action == "proceed" and "nominal" in d.reason
-    d = decide(plan, ROAD, UAS_CFG, strict, plan.mission_energy_J * 0.99, check_risk=False)
+    d = decide(plan, ROAD, UAS_CFG, strict, plan.mission_energy_J * 0.99, rule="nominal")
     assert d.action == "abort" and "exceeds" in d.reason
 
 
