@@ -17,14 +17,16 @@ from typing import Any, Literal
 import numpy as np
 
 from .planner import Plan, PlanInputs, RendezvousPlanner
+from .pursuit import intercept_velocity, return_energy_J
 from .profile import HistoricalProfile
 from .regression import BayesianLinearRegression, Posterior
 from .risk import Decision, RiskConfig, RISK_MEASURES, decide
+from .energy import segment_energy_J
 from .uas import UAS, UASConfig
 from .worlds.base import Observation, World
 
 Outcome = Literal["rendezvous", "abort", "failure"]
-Phase = Literal["deciding", "committed", "landing", "aborting", "done"]
+Phase = Literal["deciding", "pursuing", "committed", "landing", "aborting", "done"]
 
 
 @dataclass(frozen=True)
@@ -148,6 +150,23 @@ class Mission:
         self.uas.fly_towards(target_m, speed, duration_s)
         return float(np.hypot(*(target_m - self.uas.position_m))) <= self.config.landing_tolerance_m
 
+    def _pursuit_command(self, obs: Observation) -> np.ndarray | None:
+        """Constant-bearing velocity against the car's measured velocity, or None when one
+        more step of it would leave too little energy to fly back to S_A."""
+        ts, u = self.config.time_step_s, self.uas_config
+        path = self.world.path
+        theta, speed = obs.theta_meas_m, obs.theta_dot_meas_mps
+        car_velocity = (path.position(theta + speed * ts) - path.position(theta)) / ts
+        v, _ = intercept_velocity(self.uas.position_m, np.asarray(obs.car_xy_m, dtype=float),
+                                  car_velocity, u.max_speed_mps)
+        after = self.uas.position_m + v * ts
+        step_J = float(segment_energy_J(v @ v, ts, self.uas.mass_kg, u.hover_coeff_W_per_kg))
+        home_J = return_energy_J(float(np.hypot(*(np.asarray(u.abort_m) - after))), self.uas.mass_kg,
+                                 u.hover_coeff_W_per_kg, u.max_speed_mps, self.planner.config.horizon_s)
+        if step_J + home_J > self.uas.energy_J - u.reserve_energy_J:
+            return None
+        return v
+
     @staticmethod
     def _abort_legs(plan: Plan, flown_s: float) -> list[_Leg]:
         """The plan's abort path (to the PNR, then to S_A) less what has been flown of leg 1."""
@@ -167,7 +186,8 @@ class Mission:
             self._learn(obs)
         world_t0 = obs.world_time_s
 
-        phase: Phase = "deciding"
+        phase: Phase = "pursuing" if self.planner.config.kind == "pursuit" else "deciding"
+        pursuit_velocity = np.zeros(2)
         decision: Decision | None = None
         decision_time: float | None = None
         outcome: Outcome | None = None
@@ -226,6 +246,17 @@ class Mission:
                         decision = Decision("abort", math.nan, math.nan, reason)
                         decision_time = t
 
+            if phase == "pursuing":
+                if not obs.car_active:
+                    phase, reason = "aborting", f"car left the route ({obs.event}) before the rendezvous"
+                else:
+                    pursuit_velocity = self._pursuit_command(obs)
+                    if pursuit_velocity is None:
+                        phase, reason = "aborting", "one more pursuit step would leave too little energy to return"
+                if phase == "aborting":
+                    decision = Decision("abort", math.nan, math.nan, reason)
+                    decision_time = t
+
             if phase == "committed":
                 if not obs.car_active:
                     phase, reason = "aborting", f"car left the route ({obs.event}) before the rendezvous"
@@ -245,6 +276,8 @@ class Mission:
             if phase == "deciding" and plan is not None and plan.ok:
                 self.uas.fly(plan.velocities_mps[0], ts)
                 flown_since_plan += ts
+            elif phase == "pursuing":
+                self.uas.fly(pursuit_velocity, ts)
             elif phase == "committed" and commit_plan is not None:
                 # Leg 2 of the latest feasible commit plan; hover at the point if it is shorter.
                 self._fly_legs([_Leg(commit_plan.velocities_mps[1], float(commit_plan.durations_s[1]))], ts)
@@ -278,12 +311,15 @@ class Mission:
             self._learn(obs)
             k += 1
 
-            if phase == "committed" and obs.car_active:
+            if phase in ("committed", "pursuing") and obs.car_active:
                 if _closest_approach(uas_prev, self.uas.position_m, car_prev,
                                      np.asarray(obs.car_xy_m, dtype=float)) <= c.capture_radius_m:
                     capture_time = (k) * ts
                     self.uas.position_m = np.asarray(obs.car_xy_m, dtype=float).copy()
                     self.uas.carrying_parcel = False
+                    if phase == "pursuing":
+                        decision = Decision("proceed", math.nan, math.nan, "captured by pursuit")
+                        decision_time = capture_time
                     phase = "landing"
 
         summary = {
