@@ -297,6 +297,9 @@ class Mission:
 
             row = self._row(t, obs, plan, rho, phase)
             log.append(row)
+            shown = plan if plan is not None and plan.ok else (commit_plan or last_plan)
+            self.world.render((float(self.uas.position_m[0]), float(self.uas.position_m[1])),
+                              [tuple(map(float, w)) for w in shown.waypoints_m] if shown else [])
 
             if self.uas.depleted:
                 outcome, reason = "failure", "battery depleted"

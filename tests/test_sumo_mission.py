@@ -1,0 +1,130 @@
+"""Whole missions on real SUMO networks: lockstep, the adapter against the Path, determinism,
+faults recorded in summary.json.  No mock of SUMO anywhere."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rdv_sumo.cli import main
+from rdv_sumo.outputs import summary_json
+from rdv_sumo.scenario import load_scenario, make_world, run_scenario
+
+pytestmark = pytest.mark.sumo
+
+ROOT = Path(__file__).resolve().parents[1]
+BERLIN = ROOT / "scenarios" / "berlin_adlershof.toml"
+GRID = ROOT / "scenarios" / "grid.toml"
+SUMMARY_KEYS = {"outcome", "decision", "decision_time_s", "rho_at_decision_J", "energy_left_J",
+                "min_energy_J", "seed", "scenario", "network", "sumo_time_s"}
+LANE_HALF_WIDTH_M = 3.2 / 2
+
+
+@pytest.fixture(scope="module")
+def berlin():
+    return load_scenario(BERLIN)
+
+
+def _route_path(scenario, seed):
+    world = make_world(scenario, seed)
+    try:
+        return world.path
+    finally:
+        world.close()
+
+
+def _check_log(log: pd.DataFrame, path, lanes_across: int) -> None:
+    # Lockstep: SUMO advanced exactly one step per mission step, every row.
+    sumo_elapsed = log["world_time_s"] - log["world_time_s"].iloc[0]
+    np.testing.assert_allclose(sumo_elapsed, log["time_s"], atol=1e-9)
+    assert np.all(np.diff(log["time_s"]) == pytest.approx(1.0))
+    # The adapter and the Path agree: SUMO's position projects onto p(θ_true).
+    active = log[log["car_active"]]
+    assert len(active) > 0
+    xy = active[["car_x_m", "car_y_m"]].to_numpy()
+    along, across = np.array([path.project(p) for p in xy]).T
+    assert np.max(np.abs(along - active["car_theta_true_m"].to_numpy())) < 1.0
+    assert np.max(np.abs(across)) < lanes_across * 2 * LANE_HALF_WIDTH_M
+    direct = np.hypot(*(path.position(active["car_theta_true_m"].to_numpy()) - xy).T)
+    assert np.max(direct) < lanes_across * 2 * LANE_HALF_WIDTH_M + 1.0
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_berlin_missions_decide_in_lockstep(berlin, seed):
+    result = run_scenario(berlin, seed)
+    s = result.summary
+    assert SUMMARY_KEYS <= set(s)
+    assert s["outcome"] in ("rendezvous", "abort"), s["reason"]
+    assert s["decision"] in ("proceed", "abort")
+    assert s["network"] == "berlin_adlershof"
+    assert s["safety_violations"] == 0 and s["min_energy_J"] >= 0.0
+    log = pd.DataFrame(result.log)
+    assert s["sumo_time_s"] == pytest.approx(log["world_time_s"].iloc[-1])
+    _check_log(log, _route_path(berlin, seed), lanes_across=3)
+
+
+def test_same_seed_gives_identical_summary_in_and_across_processes(berlin, tmp_path):
+    texts = [summary_json(run_scenario(berlin, 3).summary) for _ in range(2)]
+    assert texts[0] == texts[1]
+    for i in range(2):
+        subprocess.run([sys.executable, "-m", "rdv_sumo.cli", "run", str(BERLIN), "--seed", "3",
+                        "--out", str(tmp_path / f"p{i}"), "--no-figures"],
+                       check=True, capture_output=True, cwd=tmp_path)
+    files = [(tmp_path / f"p{i}" / "summary.json").read_bytes() for i in range(2)]
+    assert files[0] == files[1]
+    assert json.loads(files[0]) == json.loads(texts[0])
+    other = summary_json(run_scenario(berlin, 4).summary)
+    assert other != texts[0]
+
+
+def test_grid_mission_with_cli_outputs(tmp_path):
+    code = main(["run", str(GRID), "--seed", "1", "--out", str(tmp_path)])
+    assert code == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary) and summary["network"] == "grid"
+    log = pd.read_parquet(tmp_path / "log.parquet")
+    _check_log(log, _route_path(load_scenario(GRID), 1), lanes_across=2)
+    assert {"energy.png", "distance.png", "fit.png"} <= {p.name for p in tmp_path.iterdir()}
+
+
+def test_car_arriving_before_the_rendezvous_is_a_safe_abort(berlin):
+    # A short route: the car reaches its destination long before the UAS could decide.
+    short = load_scenario(BERLIN, {"sumo.target.origin_edge": "-143308562#6",
+                                   "sumo.target.destination_edge": "46039050#4",
+                                   "mission.warmup_steps": 5})
+    s = run_scenario(short, 0).summary
+    assert s["outcome"] == "abort"
+    assert "arrived" in s["reason"]
+    assert s["min_energy_J"] >= 0.0
+
+
+@pytest.mark.parametrize("overrides, words", [
+    ({"sumo.target.origin_edge": "no_such_edge"}, ["no_such_edge"]),
+    ({"uas.start_m": [-1.0e6, 0.0]}, ["start_m", "outside the network"]),
+    ({"sumo.network": "atlantis"}, ["atlantis"]),
+])
+def test_bad_city_input_is_an_error_outcome_with_a_reason(overrides, words):
+    scenario = load_scenario(BERLIN, overrides)
+    s = run_scenario(scenario, 0).summary
+    assert s["outcome"] == "error"
+    for w in words:
+        assert w in s["reason"]
+
+
+def test_cli_writes_the_error_summary_and_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BERLIN.read_text().replace('origin_edge = "-143308562#6"',
+                                              'origin_edge = "no_such_edge"'))
+    code = main(["run", str(bad), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr()
+    assert code == 2
+    assert "Traceback" not in err.out + err.err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["outcome"] == "error" and "no_such_edge" in summary["reason"]
+    assert not (tmp_path / "out" / "log.parquet").exists()
