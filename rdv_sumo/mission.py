@@ -57,6 +57,30 @@ class _Leg:
 
 
 @dataclass
+class _State:
+    """What the loop carries from step to step."""
+
+    phase: Phase
+    world_t0: float
+    decision: Decision | None = None
+    decision_time: float | None = None
+    outcome: Outcome | None = None
+    reason: str = ""
+    last_plan: Plan | None = None  # the last feasible plan before the decision
+    flown_since_plan: float = 0.0  # s of its leg 1 flown since
+    commit_plan: Plan | None = None  # the last feasible plan after proceeding
+    legs: list[_Leg] = field(default_factory=list)  # the abort path being flown
+    pursuit_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    capture_time: float | None = None
+    posterior_at_decision: Posterior | None = None
+    safety_violations: int = 0
+
+    def abort(self, t: float, reason: str, legs: list[_Leg], decision: Decision | None = None) -> None:
+        self.phase, self.reason, self.legs, self.decision_time = "aborting", reason, legs, t
+        self.decision = decision or Decision("abort", math.nan, math.nan, reason)
+
+
+@dataclass
 class MissionResult:
     """summary: the summary.json entries; log: one row per step; samples: the (θ̇_h, θ̇_meas)
     pairs learned from (m/s); posteriors: the posterior at decision and at the end."""
@@ -184,164 +208,156 @@ class Mission:
         for _ in range(c.warmup_steps):
             obs = self.world.step()
             self._learn(obs)
-        world_t0 = obs.world_time_s
-
-        phase: Phase = "pursuing" if self.planner.config.kind == "pursuit" else "deciding"
-        pursuit_velocity = np.zeros(2)
-        decision: Decision | None = None
-        decision_time: float | None = None
-        outcome: Outcome | None = None
-        reason = ""
-        last_plan: Plan | None = None  # last feasible plan of the deciding phase
-        flown_since_plan = 0.0
-        commit_plan: Plan | None = None
-        legs: list[_Leg] = []
-        capture_time: float | None = None
-        posterior_at_decision: Posterior | None = None
-        safety_violations = 0
-        target_home = np.asarray(self.uas_config.abort_m, dtype=float)
-        landing = np.asarray(self.uas_config.landing_m, dtype=float)
+        st = _State(phase="pursuing" if self.planner.config.kind == "pursuit" else "deciding",
+                    world_t0=obs.world_time_s)
         k = 0
         while True:
             t = k * ts
-            plan: Plan | None = None
-            rho = math.nan
             car_prev = np.asarray(obs.car_xy_m, dtype=float)
-
-            if phase == "deciding":
-                if not obs.car_active:
-                    phase, reason = "aborting", f"car left the route ({obs.event}) before the decision"
-                    decision = Decision("abort", math.nan, math.nan, reason)
-                    decision_time = t
-                    legs = self._abort_legs(last_plan, flown_since_plan) if last_plan else []
-                else:
-                    plan = self.planner.solve(self._inputs(obs))
-                    if plan.ok:
-                        last_plan, flown_since_plan = plan, 0.0
-                        rho = RISK_MEASURES[self.risk.measure](plan, self.world.path, self.uas_config,
-                                                               self.risk.confidence_z)
-                        energy_avail = self.uas.energy_J - self.uas_config.reserve_energy_J
-                        if plan.abort_energy_J > energy_avail + 1e-6:
-                            safety_violations += 1
-                        if plan.decision_time_s <= self.planner.config.decision_time_s:
-                            decision = decide(plan, self.world.path, self.uas_config, self.risk,
-                                              energy_avail,
-                                              rule=self.planner.config.decision_rule)
-                            decision_time = t
-                            posterior_at_decision = self.regression.posterior
-                            if decision.action == "proceed":
-                                phase = "committed"
-                            else:
-                                phase, reason = "aborting", decision.reason
-                                legs = self._abort_legs(plan, 0.0)
-                    elif last_plan is not None:
-                        phase = "aborting"
-                        reason = f"planner failed ({plan.status}); flying the last safe abort path"
-                        decision = Decision("abort", math.nan, math.nan, reason)
-                        decision_time = t
-                        legs = self._abort_legs(last_plan, flown_since_plan)
-                    else:
-                        phase = "aborting"
-                        reason = f"no feasible rendezvous plan at the start ({plan.status})"
-                        decision = Decision("abort", math.nan, math.nan, reason)
-                        decision_time = t
-
-            if phase == "pursuing":
-                if not obs.car_active:
-                    phase, reason = "aborting", f"car left the route ({obs.event}) before the rendezvous"
-                else:
-                    pursuit_velocity = self._pursuit_command(obs)
-                    if pursuit_velocity is None:
-                        phase, reason = "aborting", "one more pursuit step would leave too little energy to return"
-                if phase == "aborting":
-                    decision = Decision("abort", math.nan, math.nan, reason)
-                    decision_time = t
-
-            if phase == "committed":
-                if not obs.car_active:
-                    phase, reason = "aborting", f"car left the route ({obs.event}) before the rendezvous"
-                    legs = []
-                else:
-                    cplan = self.planner.solve(self._inputs(obs), committed=True)
-                    if plan is None:
-                        plan = cplan
-                    if cplan.ok:
-                        commit_plan = cplan
-                    elif commit_plan is None or t - (decision_time or 0.0) > commit_plan.rendezvous_time_s + ts:
-                        phase, reason = "aborting", f"rendezvous lost ({cplan.status})"
-                        legs = []
-
-            # -- act for one step -----------------------------------------------------------
+            plan, rho = None, math.nan
+            if st.phase == "deciding":
+                plan, rho = self._deciding(obs, t, st)
+            elif st.phase == "pursuing":
+                self._pursuing(obs, t, st)
+            if st.phase == "committed":
+                cplan = self._committed(obs, t, st)
+                plan = plan or cplan
             uas_prev = self.uas.position_m.copy()
-            if phase == "deciding" and plan is not None and plan.ok:
-                self.uas.fly(plan.velocities_mps[0], ts)
-                flown_since_plan += ts
-            elif phase == "pursuing":
-                self.uas.fly(pursuit_velocity, ts)
-            elif phase == "committed" and commit_plan is not None:
-                # Leg 2 of the latest feasible commit plan; hover at the point if it is shorter.
-                self._fly_legs([_Leg(commit_plan.velocities_mps[1], float(commit_plan.durations_s[1]))], ts)
-            elif phase == "landing":
-                if self._fly_home(landing, ts):
-                    phase, outcome = "done", "rendezvous"
-                    reason = reason or "parcel delivered; landed at S_L"
-            elif phase == "aborting":
-                # The planned abort path while it lasts, then (or without one) straight home.
-                if legs:
-                    self._fly_legs(legs, ts)
-                elif self._fly_home(target_home, ts):
-                    phase, outcome = "done", "abort"
-                if phase == "aborting" and not legs and np.hypot(
-                        *(target_home - self.uas.position_m)) <= c.landing_tolerance_m:
-                    phase, outcome = "done", "abort"
-
-            row = self._row(t, obs, plan, rho, phase)
-            log.append(row)
-            shown = plan if plan is not None and plan.ok else (commit_plan or last_plan)
+            self._act(plan, st)
+            log.append(self._row(t, obs, plan, rho, st.phase))
+            shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
             self.world.render((float(self.uas.position_m[0]), float(self.uas.position_m[1])),
                               [tuple(map(float, w)) for w in shown.waypoints_m] if shown else [])
 
             if self.uas.depleted:
-                outcome, reason = "failure", "battery depleted"
+                st.outcome, st.reason = "failure", "battery depleted"
                 break
-            if phase == "done":
+            if st.phase == "done":
                 break
             if t + ts > c.max_duration_s:
-                outcome, reason = "failure", f"not landed within {c.max_duration_s:.0f} s"
+                st.outcome, st.reason = "failure", f"not landed within {c.max_duration_s:.0f} s"
                 break
 
             obs = self.world.step()
             self._learn(obs)
             k += 1
+            if st.phase in ("committed", "pursuing") and obs.car_active:
+                car_now = np.asarray(obs.car_xy_m, dtype=float)
+                if _closest_approach(uas_prev, self.uas.position_m, car_prev, car_now) <= c.capture_radius_m:
+                    self._capture(car_now, k * ts, st)
+        return self._result(st, k * ts, log)
 
-            if phase in ("committed", "pursuing") and obs.car_active:
-                if _closest_approach(uas_prev, self.uas.position_m, car_prev,
-                                     np.asarray(obs.car_xy_m, dtype=float)) <= c.capture_radius_m:
-                    capture_time = (k) * ts
-                    self.uas.position_m = np.asarray(obs.car_xy_m, dtype=float).copy()
-                    self.uas.carrying_parcel = False
-                    if phase == "pursuing":
-                        decision = Decision("proceed", math.nan, math.nan, "captured by pursuit")
-                        decision_time = capture_time
-                    phase = "landing"
+    # -- the phases: each reads the observation, updates the state, returns what it planned ----
+    def _deciding(self, obs: Observation, t: float, st: _State) -> tuple[Plan | None, float]:
+        """Algorithm 1's loop body: plan, check persistent safety, decide once t₁ ≤ ε."""
+        if not obs.car_active:
+            legs = self._abort_legs(st.last_plan, st.flown_since_plan) if st.last_plan else []
+            st.abort(t, f"car left the route ({obs.event}) before the decision", legs)
+            return None, math.nan
+        plan = self.planner.solve(self._inputs(obs))
+        if not plan.ok:
+            if st.last_plan is not None:
+                st.abort(t, f"planner failed ({plan.status}); flying the last safe abort path",
+                         self._abort_legs(st.last_plan, st.flown_since_plan))
+            else:
+                st.abort(t, f"no feasible rendezvous plan at the start ({plan.status})", [])
+            return plan, math.nan
+        st.last_plan, st.flown_since_plan = plan, 0.0
+        rho = RISK_MEASURES[self.risk.measure](plan, self.world.path, self.uas_config,
+                                               self.risk.confidence_z)
+        energy_avail = self.uas.energy_J - self.uas_config.reserve_energy_J
+        if plan.abort_energy_J > energy_avail + 1e-6:
+            st.safety_violations += 1
+        if plan.decision_time_s <= self.planner.config.decision_time_s:
+            decision = decide(plan, self.world.path, self.uas_config, self.risk, energy_avail,
+                              rule=self.planner.config.decision_rule)
+            st.posterior_at_decision = self.regression.posterior
+            if decision.action == "proceed":
+                st.decision, st.decision_time, st.phase = decision, t, "committed"
+            else:
+                st.abort(t, decision.reason, self._abort_legs(plan, 0.0), decision)
+        return plan, rho
 
+    def _pursuing(self, obs: Observation, t: float, st: _State) -> None:
+        if not obs.car_active:
+            st.abort(t, f"car left the route ({obs.event}) before the rendezvous", [])
+            return
+        velocity = self._pursuit_command(obs)
+        if velocity is None:
+            st.abort(t, "one more pursuit step would leave too little energy to return", [])
+        else:
+            st.pursuit_velocity = velocity
+
+    def _committed(self, obs: Observation, t: float, st: _State) -> Plan | None:
+        """After proceeding: re-plan the rendezvous (t₁ = 0) every step until captured."""
+        if not obs.car_active:
+            st.phase, st.reason = "aborting", f"car left the route ({obs.event}) before the rendezvous"
+            st.legs = []
+            return None
+        plan = self.planner.solve(self._inputs(obs), committed=True)
+        if plan.ok:
+            st.commit_plan = plan
+        elif st.commit_plan is None or t - (st.decision_time or 0.0) > st.commit_plan.rendezvous_time_s + self.config.time_step_s:
+            st.phase, st.reason, st.legs = "aborting", f"rendezvous lost ({plan.status})", []
+        return plan
+
+    def _act(self, plan: Plan | None, st: _State) -> None:
+        """Fly one time step as the phase says."""
+        ts = self.config.time_step_s
+        if st.phase == "deciding" and plan is not None and plan.ok:
+            self.uas.fly(plan.velocities_mps[0], ts)
+            st.flown_since_plan += ts
+        elif st.phase == "pursuing":
+            self.uas.fly(st.pursuit_velocity, ts)
+        elif st.phase == "committed" and st.commit_plan is not None:
+            # Leg 2 of the latest feasible commit plan; hover at the point if it is shorter.
+            leg = st.commit_plan
+            self._fly_legs([_Leg(leg.velocities_mps[1], float(leg.durations_s[1]))], ts)
+        elif st.phase == "landing":
+            if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts):
+                st.phase, st.outcome = "done", "rendezvous"
+                st.reason = st.reason or "parcel delivered; landed at S_L"
+        elif st.phase == "aborting":
+            # The planned abort path while it lasts, then (or without one) straight home.
+            home = np.asarray(self.uas_config.abort_m, dtype=float)
+            if st.legs:
+                self._fly_legs(st.legs, ts)
+                arrived = not st.legs and bool(
+                    np.hypot(*(home - self.uas.position_m)) <= self.config.landing_tolerance_m)
+            else:
+                arrived = self._fly_home(home, ts)
+            if arrived:
+                st.phase, st.outcome = "done", "abort"
+
+    def _capture(self, car_xy_m: np.ndarray, t: float, st: _State) -> None:
+        """The UAS met the car: it lands on it, drops the parcel and heads for S_L."""
+        st.capture_time = t
+        self.uas.position_m = car_xy_m.copy()
+        self.uas.carrying_parcel = False
+        if st.phase == "pursuing":
+            st.decision = Decision("proceed", math.nan, math.nan, "captured by pursuit")
+            st.decision_time = t
+        st.phase = "landing"
+
+    def _result(self, st: _State, mission_time_s: float, log: list[dict[str, Any]]) -> MissionResult:
+        d = st.decision
         summary = {
-            "outcome": outcome,
-            "decision": decision.action if decision else None,
-            "decision_time_s": decision_time,
-            "rho_at_decision_J": _finite_or_none(decision.rho_J) if decision else None,
-            "worst_case_energy_J": _finite_or_none(decision.worst_case_energy_J) if decision else None,
+            "outcome": st.outcome,
+            "decision": d.action if d else None,
+            "decision_time_s": st.decision_time,
+            "rho_at_decision_J": _finite_or_none(d.rho_J) if d else None,
+            "worst_case_energy_J": _finite_or_none(d.worst_case_energy_J) if d else None,
             "energy_left_J": float(self.uas.energy_J),
             "min_energy_J": float(self.uas.min_energy_J),
-            "rendezvous_time_s": capture_time,
-            "mission_time_s": float(k * ts),
-            "reason": reason,
-            "safety_violations": safety_violations,
-            "world_time_offset_s": world_t0,
+            "rendezvous_time_s": st.capture_time,
+            "mission_time_s": float(mission_time_s),
+            "reason": st.reason,
+            "safety_violations": st.safety_violations,
+            "world_time_offset_s": st.world_t0,
         }
         posteriors = {"final": self.regression.posterior}
-        if posterior_at_decision is not None:
-            posteriors["decision"] = posterior_at_decision
+        if st.posterior_at_decision is not None:
+            posteriors["decision"] = st.posterior_at_decision
         return MissionResult(summary, log, self.samples, posteriors)
 
     def _row(self, t: float, obs: Observation, plan: Plan | None, rho: float, phase: str) -> dict:
