@@ -222,9 +222,10 @@ class Mission:
             if st.phase == "committed":
                 cplan = self._committed(obs, t, st)
                 plan = plan or cplan
-            uas_prev = self.uas.position_m.copy()
+            uas_prev, energy_prev = self.uas.position_m.copy(), self.uas.energy_J
             self._act(plan, st)
-            log.append(self._row(t, obs, plan, rho, st.phase))
+            # The row is the state at the start of the step, when obs was taken and plan made.
+            log.append(self._row(t, obs, plan, rho, st.phase, uas_prev, energy_prev))
             shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
             self.world.render((float(self.uas.position_m[0]), float(self.uas.position_m[1])),
                               [tuple(map(float, w)) for w in shown.waypoints_m] if shown else [])
@@ -349,6 +350,7 @@ class Mission:
             "worst_case_energy_J": _finite_or_none(d.worst_case_energy_J) if d else None,
             "energy_left_J": float(self.uas.energy_J),
             "min_energy_J": float(self.uas.min_energy_J),
+            "final_position_m": [float(v) for v in self.uas.position_m],
             "rendezvous_time_s": st.capture_time,
             "mission_time_s": float(mission_time_s),
             "reason": st.reason,
@@ -360,16 +362,17 @@ class Mission:
             posteriors["decision"] = st.posterior_at_decision
         return MissionResult(summary, log, self.samples, posteriors)
 
-    def _row(self, t: float, obs: Observation, plan: Plan | None, rho: float, phase: str) -> dict:
+    def _row(self, t: float, obs: Observation, plan: Plan | None, rho: float, phase: str,
+             uas_xy_m: np.ndarray, energy_J: float) -> dict:
         nan = math.nan
         row: dict[str, Any] = {
             "time_s": t,
             "world_time_s": obs.world_time_s,
             "car_time_s": obs.car_time_s,
             "phase": phase,
-            "uas_x_m": float(self.uas.position_m[0]),
-            "uas_y_m": float(self.uas.position_m[1]),
-            "energy_J": float(self.uas.energy_J),
+            "uas_x_m": float(uas_xy_m[0]),
+            "uas_y_m": float(uas_xy_m[1]),
+            "energy_J": float(energy_J),
             "car_theta_true_m": obs.theta_true_m,
             "car_theta_meas_m": obs.theta_meas_m,
             "car_theta_dot_meas_mps": obs.theta_dot_meas_mps,

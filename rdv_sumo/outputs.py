@@ -73,6 +73,8 @@ def write_run(out_dir: Path, summary: dict[str, Any], log: list[dict[str, Any]],
     out_dir.mkdir(parents=True, exist_ok=True)
     if log:
         write_table(out_dir / "log.parquet", log)
+    else:  # an earlier run's log must not pass for this one's
+        (out_dir / "log.parquet").unlink(missing_ok=True)
     for name, fig in (figures or {}).items():
         write_figure(out_dir / name, fig)
     write_summary(out_dir / "summary.json", summary)

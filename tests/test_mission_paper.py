@@ -67,23 +67,22 @@ def test_persistent_safety(missions, name, seed):
     log = pd.DataFrame(res.log)
     deciding = log[(log["phase"] == "deciding") & log["plan_ok"]]
     assert len(deciding) >= 10
-    # the abort path of every deciding plan fits the energy above the reserve.  (The row's
-    # energy_J is logged after the step was flown, so this is stricter than the planner's own
-    # constraint by one step of leg 1.)
+    # the abort path of every deciding plan fits the energy above the reserve; energy_J is
+    # the energy at the start of the step, when the plan was made.
     margin = deciding["energy_J"] - reserve - (deciding["E1_J"] + deciding["E4_J"])
     assert (margin >= -1e-6).all(), deciding.loc[margin < -1e-6, ["time_s", "energy_J"]]
-    # the pre-step form too: energy at the start of the step is the previous row's
-    before = np.concatenate([[8000.0], log["energy_J"].to_numpy()[:-1]])[deciding.index]
-    assert np.all(deciding["E1_J"] + deciding["E4_J"] <= before - reserve + 1e-6)
+    assert log["energy_J"].iloc[0] == 8000.0
+    assert np.all(np.diff(log["energy_J"]) < 0)  # every step costs energy, hovering included
     s = res.summary
     assert s["safety_violations"] == 0
     assert s["min_energy_J"] >= 0.0
-    assert s["min_energy_J"] == pytest.approx(log["energy_J"].min())
-    assert s["energy_left_J"] == pytest.approx(log["energy_J"].iloc[-1])
+    # the summary holds the energy after the last step, below every row's
+    assert s["energy_left_J"] == pytest.approx(s["min_energy_J"])
+    assert s["energy_left_J"] < log["energy_J"].min()
     # landed where it should, within the tolerance
-    last = log.iloc[-1]
-    assert last["phase"] == "done"
-    assert np.hypot(last["uas_x_m"] - 500.0, last["uas_y_m"] - 0.0) <= 1.0 + 1e-9
+    assert log.iloc[-1]["phase"] == "done"
+    x, y = s["final_position_m"]
+    assert np.hypot(x - 500.0, y - 0.0) <= 1.0 + 1e-9
 
 
 @pytest.mark.parametrize("name", ["low", "high"])
