@@ -58,6 +58,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 2 if result.summary["outcome"] == "error" else 0
 
 
+def cmd_networks(args: argparse.Namespace) -> int:
+    from .networks import list_networks, network_description
+
+    for name in list_networks():
+        print(f"{name:18s} {network_description(name)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rdv-sumo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -69,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--gui", action="store_true", help="show the mission in sumo-gui")
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.set_defaults(func=cmd_run)
+
+    nets = sub.add_parser("networks", help="list the named road networks")
+    nets.set_defaults(func=cmd_networks)
 
     from . import batch, history, report
 

@@ -128,7 +128,7 @@ class _Problem:
     nlp: dict
     lbg: np.ndarray
     ubg: np.ndarray
-    evaluate: ca.Function  # (z, p) -> (x waypoints 2×4, energies 4, θ_R, var, objective)
+    evaluate: ca.Function  # (z, p) -> [x₁..x₄ (8), E₁..E₄ (4), θ_R, Var, objective] stacked
     n_param: int
     abort_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
@@ -318,10 +318,12 @@ def plan_from_solution(problem: _Problem, z: np.ndarray, p: np.ndarray, ok: bool
                        extra_var_m2: float = 0.0) -> Plan:
     """A Plan from decision variables z and parameters p; `extra_var_m2` is Var[θ₀], which
     adds to the predicted variance but not to the OCP (it is a constant there)."""
-    xw, energies, theta_r, var, obj = problem.evaluate.call([z, p])
+    # One stacked output: a single DM → numpy conversion is most of the cost of this call.
+    out = problem.evaluate(z, p).full().ravel()
+    theta_r, var, obj = out[12:15]
     vel = z[: 2 * _N_SEG].reshape(_N_SEG, 2)
-    arrays = [np.array(p[:2]), np.array(xw).T.copy(), vel.copy(), z[2 * _N_SEG:].copy(),
-              np.array(energies).ravel()]
+    arrays = [np.array(p[:2]), out[:8].reshape(_N_SEG, 2), vel.copy(), z[2 * _N_SEG:].copy(),
+              out[8:12].copy()]
     for a in arrays:
         a.flags.writeable = False
     return Plan(ok, status, *arrays, float(theta_r), float(var) + extra_var_m2, float(obj),
@@ -389,10 +391,10 @@ def build_problem(config: PlannerConfig, uas: UASConfig, path: Path, psi: Psi, d
     ubg = np.concatenate([np.zeros(6), np.full(4, vmax2), [config.horizon_s, 0.0],
                           [config.horizon_s, 0.0], np.zeros(len(g_robust))])
     abort_rows = np.array([12, 13])
-    # Scale the cost so one unit is comparable to a second of flight; Var is in m².
+    # The text's cost with named weights: Var in m², times in s.
     f = w_var * var + t[1] + t[2] - w_t1 * t[0]
-    evaluate = ca.Function("evaluate", [z, p], [ca.horzcat(x1, x2, x3, x4), ca.vertcat(*energies),
-                                               theta_r, var, f])
+    evaluate = ca.Function("evaluate", [z, p], [ca.vertcat(x1, x2, x3, x4, *energies, theta_r,
+                                                           var, f)])
     return _Problem({"x": z, "p": p, "f": f, "g": g}, lbg, ubg, evaluate, int(p.numel()), abort_rows)
 
 

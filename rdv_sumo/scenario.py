@@ -254,7 +254,7 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         table = dict(table)
         if section == "uas":
             lonlat = {k: table.pop(k) for k in list(table) if k in _LONLAT_KEYS}
-            for k, v in lonlat.items():
+            for k in lonlat:  # placeholder x/y until the world converts lon/lat
                 table.setdefault(_LONLAT_KEYS[k], [0.0, 0.0])
             uas_lonlat = tuple(
                 (_LONLAT_KEYS[k], _convert(v, tuple[float, float], k, f"{where} [uas]"))
@@ -302,7 +302,10 @@ def resolve_uas(scenario: Scenario, world: World) -> UASConfig:
     """UAS positions in the world's metres, lon/lat converted; reject a start off the map."""
     uas = scenario.uas
     if scenario.uas_lonlat:
-        to_xy = getattr(world, "lonlat_to_xy")
+        to_xy = getattr(world, "lonlat_to_xy", None)
+        if to_xy is None:
+            raise WorldError(f"{scenario.source} [uas]: this world has no geo-reference; "
+                             f"give start_m/landing_m/abort_m in metres")
         uas = dataclasses.replace(uas, **{k: tuple(to_xy(*ll)) for k, ll in scenario.uas_lonlat})
     bounds = getattr(world, "bounds_m", None)
     if bounds is not None:
