@@ -128,3 +128,19 @@ def test_cli_writes_the_error_summary_and_exits_2(tmp_path, capsys):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["outcome"] == "error" and "no_such_edge" in summary["reason"]
     assert not (tmp_path / "out" / "log.parquet").exists()
+
+
+def test_uas_positions_may_be_given_as_lon_lat(berlin):
+    lon, lat = 13.5292053, 52.4336258  # the depot (1220, 1040) of the Berlin scenario
+    geo = load_scenario(BERLIN, {"uas.start_lonlat": [lon, lat], "uas.landing_lonlat": [lon, lat],
+                                 "uas.abort_lonlat": [lon, lat]})
+    world = make_world(geo, 0)
+    try:
+        x, y = world.lonlat_to_xy(lon, lat)
+    finally:
+        world.close()
+    assert np.hypot(x - 1220.0, y - 1040.0) < 1.0
+    s_geo = run_scenario(geo, 0).summary
+    s_xy = run_scenario(berlin, 0).summary
+    assert s_geo["outcome"] == s_xy["outcome"] and s_geo["decision"] == s_xy["decision"]
+    assert s_geo["final_position_m"] == pytest.approx([x, y], abs=1.0)

@@ -1,18 +1,13 @@
 """A SUMO road network as the world needs it: edges and lanes, its extent, lon/lat → x/y.
 
 The network is read once per process with sumolib (internal junction lanes included, because
-the car's route passes through them).  Geo-conversion follows the network's own projection: the
-shipped OpenStreetMap networks use UTM, which is implemented here so that pyproj is not needed;
-other projections fall back to sumolib (which needs pyproj).
+the car's route passes through them).  Geo-conversion is sumolib's, through the network's own
+projection string (pyproj).
 """
 
 from __future__ import annotations
 
-import gzip
-import math
 import pathlib
-import re
-from dataclasses import dataclass
 from functools import lru_cache
 
 import sumolib
@@ -21,82 +16,6 @@ import sumolib.geomhelper
 from .base import WorldError
 
 CAR_CLASS = "passenger"
-_LOCATION_RE = re.compile(r"<location\s([^>]*)/?>", re.S)
-_ATTR_RE = re.compile(r'(\w+)="([^"]*)"')
-
-
-@dataclass(frozen=True)
-class Location:
-    """The network's `<location>` element: how SUMO x/y relate to geographic coordinates."""
-
-    net_offset_m: tuple[float, float]
-    conv_boundary_m: tuple[float, float, float, float]
-    orig_boundary: tuple[float, float, float, float]
-    proj_parameter: str
-
-    @property
-    def is_geo(self) -> bool:
-        """True when the network is geo-referenced (built from OSM or similar)."""
-        return self.proj_parameter not in ("", "!")
-
-
-def read_location(net_path: pathlib.Path) -> Location:
-    """Parse `<location>` from the head of a (possibly gzipped) .net.xml without reading it all."""
-    opener = gzip.open if str(net_path).endswith(".gz") else open
-    with opener(net_path, "rt", encoding="utf-8", errors="replace") as fh:  # type: ignore[operator]
-        head = fh.read(200_000)
-    match = _LOCATION_RE.search(head)
-    if match is None:
-        raise WorldError(f"{net_path} has no <location> element; is it a SUMO .net.xml file?")
-    attrs = dict(_ATTR_RE.findall(match.group(1)))
-
-    def floats(key: str, n: int) -> tuple[float, ...]:
-        values = tuple(float(v) for v in attrs.get(key, ",".join(["0"] * n)).split(","))
-        return values if len(values) == n else (0.0,) * n
-
-    return Location(net_offset_m=floats("netOffset", 2),  # type: ignore[arg-type]
-                    conv_boundary_m=floats("convBoundary", 4),  # type: ignore[arg-type]
-                    orig_boundary=floats("origBoundary", 4),  # type: ignore[arg-type]
-                    proj_parameter=attrs.get("projParameter", "!"))
-
-
-def utm_forward(lon_deg: float, lat_deg: float, zone: int, south: bool) -> tuple[float, float]:
-    """WGS84 lon/lat (degrees) → UTM easting/northing (m), Krüger series to 6th order (mm-exact)."""
-    a, f = 6378137.0, 1.0 / 298.257223563
-    n = f / (2.0 - f)
-    e = 2.0 * math.sqrt(n) / (1.0 + n)  # first eccentricity
-    big_a = a / (1.0 + n) * (1.0 + n**2 / 4.0 + n**4 / 64.0 + n**6 / 256.0)
-    alpha = (
-        n / 2 - 2 * n**2 / 3 + 5 * n**3 / 16 + 41 * n**4 / 180 - 127 * n**5 / 288
-        + 7891 * n**6 / 37800,
-        13 * n**2 / 48 - 3 * n**3 / 5 + 557 * n**4 / 1440 + 281 * n**5 / 630
-        - 1983433 * n**6 / 1935360,
-        61 * n**3 / 240 - 103 * n**4 / 140 + 15061 * n**5 / 26880 + 167603 * n**6 / 181440,
-        49561 * n**4 / 161280 - 179 * n**5 / 168 + 6601661 * n**6 / 7257600,
-        34729 * n**5 / 80640 - 3418889 * n**6 / 1995840,
-        212378941 * n**6 / 319334400,
-    )
-    phi = math.radians(lat_deg)
-    lam = math.radians(lon_deg - (6.0 * zone - 183.0))
-    t = math.sinh(math.atanh(math.sin(phi)) - e * math.atanh(e * math.sin(phi)))
-    xi_p = math.atan2(t, math.cos(lam))
-    eta_p = math.atanh(math.sin(lam) / math.sqrt(1.0 + t * t))
-    xi = xi_p + sum(al * math.sin(2 * j * xi_p) * math.cosh(2 * j * eta_p)
-                    for j, al in enumerate(alpha, start=1))
-    eta = eta_p + sum(al * math.cos(2 * j * xi_p) * math.sinh(2 * j * eta_p)
-                      for j, al in enumerate(alpha, start=1))
-    k0 = 0.9996
-    return 500000.0 + k0 * big_a * eta, (10_000_000.0 if south else 0.0) + k0 * big_a * xi
-
-
-def _utm_zone(proj: str) -> tuple[int, bool] | None:
-    """(zone, south) when `proj` is a plain WGS84 UTM proj string, else None."""
-    params = dict(re.findall(r"\+(\w+)(?:=(\S+))?", proj))
-    if params.get("proj") != "utm" or "zone" not in params:
-        return None
-    if params.get("ellps", "WGS84") != "WGS84" or params.get("datum", "WGS84") != "WGS84":
-        return None
-    return int(params["zone"]), "south" in params
 
 
 class SumoNetwork:
@@ -104,32 +23,21 @@ class SumoNetwork:
 
     def __init__(self, path: pathlib.Path) -> None:
         self.path = path
-        self.location = read_location(path)
         try:
             self.net = sumolib.net.readNet(str(path), withInternal=True, withPrograms=False)
         except Exception as exc:  # sumolib raises whatever its XML parser raises
             raise WorldError(f"cannot read SUMO network {path}: {exc}") from None
         xmin, ymin, xmax, ymax = self.net.getBoundary()
         self.bounds_m: tuple[float, float, float, float] = (xmin, ymin, xmax, ymax)
-        self._utm = _utm_zone(self.location.proj_parameter)
 
     # --- geography ---------------------------------------------------------------------------
 
     def lonlat_to_xy(self, lon_deg: float, lat_deg: float) -> tuple[float, float]:
         """WGS84 longitude/latitude (degrees) → network x/y (m)."""
-        if not self.location.is_geo:
+        if not self.net.hasGeoProj():
             raise WorldError(f"network {self.path.name} is not geo-referenced (no projection); "
                              "give positions in network x/y metres or edge ids instead")
-        if self._utm is not None:
-            east, north = utm_forward(lon_deg, lat_deg, *self._utm)
-            dx, dy = self.location.net_offset_m
-            return east + dx, north + dy
-        try:
-            x, y = self.net.convertLonLat2XY(lon_deg, lat_deg)
-        except ImportError:
-            raise WorldError(f"network {self.path.name} uses the projection "
-                             f"{self.location.proj_parameter!r}, which needs pyproj: "
-                             "`pip install pyproj`, or give edge ids instead") from None
+        x, y = self.net.convertLonLat2XY(lon_deg, lat_deg)
         return float(x), float(y)
 
     def contains(self, x: float, y: float, margin_m: float = 0.0) -> bool:
@@ -184,12 +92,14 @@ class SumoNetwork:
 
     def outside_message(self, role: str, x: float, y: float) -> str:
         """Why (x, y) is not usable: it lies outside the network, with the network's extent."""
-        lon0, lat0, lon1, lat1 = self.location.orig_boundary
         xmin, ymin, xmax, ymax = self.bounds_m
+        extent = f"x {xmin:.0f}..{xmax:.0f} m, y {ymin:.0f}..{ymax:.0f} m"
+        if self.net.hasGeoProj():
+            lon0, lat0 = self.net.convertXY2LonLat(xmin, ymin)
+            lon1, lat1 = self.net.convertXY2LonLat(xmax, ymax)
+            extent += f" (longitude {lon0:.5f}..{lon1:.5f}, latitude {lat0:.5f}..{lat1:.5f})"
         return (f"{role} (x={x:.0f} m, y={y:.0f} m) lies outside network {self.path.name}, which "
-                f"spans x {xmin:.0f}..{xmax:.0f} m, y {ymin:.0f}..{ymax:.0f} m (longitude "
-                f"{lon0:.5f}..{lon1:.5f}, latitude {lat0:.5f}..{lat1:.5f}); give a position "
-                "inside the network")
+                f"spans {extent}; give a position inside the network")
 
 
 @lru_cache(maxsize=4)
