@@ -54,6 +54,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         plots.close(figures)
     print(human_summary(result.summary))
+    if result.summary["outcome"] == "error":
+        print(f"rdv-sumo: error: {result.summary['reason']}", file=sys.stderr)
     print(f"results    {out}/summary.json, log.parquet" + (", *.png" if figures else ""))
     return 2 if result.summary["outcome"] == "error" else 0
 

@@ -319,9 +319,6 @@ def test_cli_run_missing_file(tmp_path, monkeypatch, capsys):
     assert "nowhere.toml" in err and "does not exist" in err and "Traceback" not in err
 
 
-@pytest.mark.xfail(strict=True, reason="history kind 'file' imports rdv_sumo.history, which does "
-                                        "not exist: ModuleNotFoundError escapes run_scenario and "
-                                        "the CLI prints a traceback")
 def test_cli_run_with_a_missing_history_file_exits_2(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     p = _write(tmp_path, _edit(r'^kind = "linear_decay".*$',

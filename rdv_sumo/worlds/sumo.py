@@ -59,7 +59,10 @@ class SumoWorld:
     """`World` driven by SUMO.  Use as a context manager or call close()."""
 
     def __init__(self, config: SumoWorldConfig, seed: int, time_step_s: float,
-                 measurement: MeasurementModel, gui: bool = False) -> None:
+                 measurement: MeasurementModel, gui: bool = False,
+                 route_edges: tuple[str, ...] | None = None) -> None:
+        """`route_edges` fixes the car's route (edge ids, e.g. another world's route_edges)
+        instead of choosing it from `config.target` and the seed."""
         self.config = config
         self.seed = _check_seed(seed)
         self._dt = _check_time_step(time_step_s)
@@ -76,8 +79,10 @@ class SumoWorld:
         rng = np.random.default_rng([self.seed, _STREAM_DRIVERS])
         self.drivers: tuple[Driver, ...] = draw_drivers(config.drivers, rng)
         self.target_driver: Driver = draw_target_driver(self.drivers, config.target, rng)
-        route_rng = np.random.default_rng([self.seed, _STREAM_ROUTE])
-        self.route_edges: tuple[str, ...] = choose_route(self.network, config.target, route_rng)
+        if route_edges is None:
+            route_rng = np.random.default_rng([self.seed, _STREAM_ROUTE])
+            route_edges = choose_route(self.network, config.target, route_rng)
+        self.route_edges: tuple[str, ...] = tuple(route_edges)
         self.geometry: RouteGeometry = build_route_geometry(self.network, self.route_edges)
 
         self._sim: Any = None  # the libsumo module or a traci connection while SUMO runs
@@ -117,14 +122,25 @@ class SumoWorld:
         """WGS84 longitude/latitude (degrees) → network x/y (m)."""
         return self.network.lonlat_to_xy(lon, lat)
 
-    def reset(self) -> Observation:
-        """Start SUMO, warm up the background traffic, insert the car, return its first step."""
+    def start(self) -> Any:
+        """Start SUMO with the network and the background traffic and run the warm-up, without
+        the target car; returns the simulation (the libsumo module, or a traci connection with
+        the GUI).  reset() is this plus the target car; `add_car` puts more cars on the route."""
         self._stop_simulation()
         route_files, additional_files = self._prepare_files()
         self._start(route_files, additional_files)
         try:
             if self.config.warmup_s > 0:
                 self._sim.simulationStep(self.config.warmup_s)
+        except BaseException:
+            self._stop_simulation()
+            raise
+        return self._sim
+
+    def reset(self) -> Observation:
+        """Start SUMO, warm up the background traffic, insert the car, return its first step."""
+        self.start()
+        try:
             self._insert_target()
             self._tracker = RouteTracker(self.geometry)
             self._noise_rng = np.random.default_rng([self.seed, _STREAM_NOISE])
@@ -335,17 +351,27 @@ class SumoWorld:
         if _running is not None and _running() is self:
             _running = None
 
-    def _insert_target(self) -> None:
+    def add_car(self, vehicle_id: str, type_id: str, depart: str = "now") -> None:
+        """Put a car of vType `type_id` on the target car's route, inserted as the target car
+        is (from rest at the start of the first edge, on the best lane) at `depart` ("now" or
+        a simulation time in s).  The vTypes are TARGET_TYPE and the population's
+        `self.drivers[i].type_id`."""
+        if self._sim is None:
+            raise WorldError("SumoWorld.add_car() called before start() (or after close())")
         sim = self._sim
         try:
-            sim.route.add(_ROUTE_ID, list(self.route_edges))
-            sim.vehicle.add(TARGET_ID, _ROUTE_ID, typeID=TARGET_TYPE, depart="now",
+            if _ROUTE_ID not in sim.route.getIDList():
+                sim.route.add(_ROUTE_ID, list(self.route_edges))
+            sim.vehicle.add(vehicle_id, _ROUTE_ID, typeID=type_id, depart=depart,
                             departLane="best", departPos="base",
                             departSpeed=f"{self.config.target.depart_speed_mps:g}")
         except Exception as exc:  # libsumo/traci TraCIException
-            raise WorldError(f"SUMO rejected the target car's route "
+            raise WorldError(f"SUMO rejected car {vehicle_id!r} on the route "
                              f"{self.route_edges[0]} → {self.route_edges[-1]}: {exc}") from None
-        sim.vehicle.subscribe(TARGET_ID, list(_SUBSCRIPTION))
+
+    def _insert_target(self) -> None:
+        self.add_car(TARGET_ID, TARGET_TYPE)
+        self._sim.vehicle.subscribe(TARGET_ID, list(_SUBSCRIPTION))
 
     def _wait_for_departure(self) -> None:
         """Step until SUMO has inserted the car (its first edge may be full)."""
