@@ -32,21 +32,22 @@ def atomic_path(target: Path) -> Iterator[Path]:
         raise
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
+    """`value` with NaN and inf as None, tuples as lists, numpy scalars as Python ones."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if hasattr(value, "item"):  # numpy scalars
-        return _jsonable(value.item())
+        return jsonable(value.item())
     return value
 
 
 def summary_json(summary: dict[str, Any]) -> str:
     """Canonical text: sorted keys, NaN as null, so equal summaries are equal bytes."""
-    clean = {k: _jsonable(v) for k, v in summary.items()}
+    clean = {k: jsonable(v) for k, v in summary.items()}
     return json.dumps(clean, indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
