@@ -36,9 +36,10 @@ def energy_figure(log: pd.DataFrame, summary: dict[str, Any], max_risk_J: float,
     ax.axhline(max_risk_J, color="tab:red", ls="--", lw=1, label="threshold")
     ax.set_xlabel("mission time (s)")
     ax.set_ylabel("energy (J)")
-    ax.set_yscale("symlog", linthresh=100)
+    ax.set_yscale("log")
+    ax.set_ylim(bottom=10.0)  # ρ is 0 J at times; the interesting range is tens to thousands
     _mark_decision(ax, summary)
-    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    ax.legend(fontsize=7, ncol=2, loc="lower left")
     ax.set_title(f"{summary.get('scenario')} seed {summary.get('seed')}: {summary.get('outcome')}")
     return fig
 
