@@ -82,7 +82,7 @@ def load_results(out_dir: str | Path) -> tuple[pd.DataFrame, dict[str, Any] | No
 
     With a sweep.json only the rows of its tasks are returned (rows of an earlier definition of
     the sweep stay on disk but are left out)."""
-    from .batch import read_rows
+    from .batch_rows import read_rows
 
     out = Path(out_dir)
     meta = None
