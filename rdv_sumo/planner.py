@@ -155,6 +155,10 @@ class RendezvousPlanner:
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
         self._reference = make_solver(self.problem, "ipopt", config.max_iterations)
         self._bounds = {flag: self._make_bounds(flag) for flag in (False, True)}
+        # The same bounds every solve: convert them to CasADi once, not on every call.
+        self._bounds_dm = {flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"),
+                                                                b[:4], strict=True)}
+                           for flag, b in self._bounds.items()}
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._warm_committed = False
         self._warm_time_s = 0.0
@@ -225,8 +229,7 @@ class RendezvousPlanner:
         if none is, the returned plan has ok=False and the caller must not fly it.
         """
         p = self.parameters(inputs)
-        lbx, ubx, lbg, ubg = self.bounds(committed)
-        bounds = dict(p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        bounds = dict(p=p, **self._bounds_dm[committed])
         have_warm = warm and self._warm is not None and self._warm_committed == committed
         attempts: list[tuple[str, dict | None]] = []
         if have_warm:
@@ -255,11 +258,11 @@ class RendezvousPlanner:
                 elapsed += time.perf_counter() - t_start
                 continue
             elapsed += time.perf_counter() - t_start
-            plan = self._plan_from(name, sol, stats, elapsed, committed, bounds,
+            z = sol["x"].full().ravel()
+            plan = self._plan_from(name, z, sol, stats, elapsed, committed, bounds,
                                    inputs.theta0_var_m2)
             if plan.ok:
-                self._warm = (np.array(sol["x"]).ravel(), np.array(sol["lam_x"]).ravel(),
-                              np.array(sol["lam_g"]).ravel())
+                self._warm = (z, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
                 self._warm_committed = committed
                 self._warm_time_s = inputs.car_time_s
                 self._warm_source = name
@@ -285,10 +288,9 @@ class RendezvousPlanner:
         z[k] = max(z[k] - elapsed_s, self.config.dwell_time_s)
         return z
 
-    def _plan_from(self, name: str, sol: dict, stats: dict, elapsed: float, committed: bool,
-                   bounds: dict, extra_var_m2: float) -> Plan:
-        z = np.array(sol["x"]).ravel()
-        x = np.concatenate([z, np.array(sol["g"]).ravel()])
+    def _plan_from(self, name: str, z: np.ndarray, sol: dict, stats: dict, elapsed: float,
+                   committed: bool, bounds: dict, extra_var_m2: float) -> Plan:
+        x = np.concatenate([z, sol["g"].full().ravel()])
         lo, hi = self._bounds[committed][4:]
         # Trust no solver's word alone: the solution must satisfy every row (NaN fails too).
         ok = bool(stats.get("success", False)) and bool(np.all(x >= lo) and np.all(x <= hi))
