@@ -442,8 +442,9 @@ class SumoWorld:
             return "arrived"
         if TARGET_ID in sim.simulation.getStartingTeleportIDList():
             return "teleported"
+        # A removed vehicle's subscription comes back empty: no need to scan every vehicle id.
         res = sim.vehicle.getSubscriptionResults(TARGET_ID)
-        if not res or not res.get(tc.VAR_LANE_ID) or TARGET_ID not in sim.vehicle.getIDList():
+        if not res or not res.get(tc.VAR_LANE_ID):
             return "removed"
         return ""
 
