@@ -46,6 +46,9 @@ class PlannerConfig:
     decision_time_weight: float = 1.0
     solver: SolverName = "sqp"
     max_iterations: int = 100
+    abort_time_weight: float = 1e-3
+
+    __optional__ = ("abort_time_weight",)
 
     def __post_init__(self) -> None:
         if not 0 < self.dwell_time_s < self.horizon_s:
@@ -56,6 +59,8 @@ class PlannerConfig:
             raise ValueError("variance_weight must be >= 0")
         if self.decision_time_weight < 0:
             raise ValueError("decision_time_weight must be >= 0")
+        if not 0 <= self.abort_time_weight <= 0.1:
+            raise ValueError("abort_time_weight must lie in [0, 0.1]: it only picks among equal plans")
         if self.max_iterations < 1:
             raise ValueError("max_iterations must be at least 1")
 
@@ -393,8 +398,10 @@ def build_problem(config: PlannerConfig, uas: UASConfig, path: Path, psi: Psi, d
     ubg = np.concatenate([np.zeros(6), np.full(4, vmax2), [config.horizon_s, 0.0],
                           [config.horizon_s, 0.0], np.zeros(len(g_robust))])
     abort_rows = np.array([12, 13])
-    # The text's cost with named weights: Var in m², times in s.
-    f = w_var * var + t[1] + t[2] - w_t1 * t[0]
+    # The text's cost with named weights: Var in m², times in s.  The abort leg carries no cost
+    # in the text, so any feasible (v₄, t₄) would do and solvers return arbitrary ones; a tiny
+    # weight on t₄ makes it unique: the fastest way home that the energy allows.
+    f = w_var * var + t[1] + t[2] - w_t1 * t[0] + config.abort_time_weight * t[3]
     evaluate = ca.Function("evaluate", [z, p], [ca.vertcat(x1, x2, x3, x4, *energies, theta_r,
                                                            var, f)])
     return _Problem({"x": z, "p": p, "f": f, "g": g}, lbg, ubg, evaluate, int(p.numel()), abort_rows)

@@ -99,9 +99,9 @@ def check_plan(planner: RendezvousPlanner, inputs: PlanInputs, plan, committed: 
         assert e[0] + e[3] <= budget + tol * max(1.0, abs(budget))
     assert plan.mission_energy_J == pytest.approx(e[:3].sum(), rel=1e-12)
     assert plan.abort_energy_J == pytest.approx(e[0] + e[3], rel=1e-12)
-    # cost: w_var·Var + t₂ + t₃ − w_t₁·t₁
+    # cost: w_var·Var + t₂ + t₃ − w_t₁·t₁ (+ the small weight that makes the abort leg unique)
     w_var = 0.0 if cfg.kind == "risk_neutral" else cfg.variance_weight
-    f = w_var * var + t[1] + t[2] - cfg.decision_time_weight * t[0]
+    f = w_var * var + t[1] + t[2] - cfg.decision_time_weight * t[0] + cfg.abort_time_weight * t[3]
     assert plan.objective == pytest.approx(f, rel=1e-9, abs=1e-9)
     assert plan.decision_time_s == t[0]
     assert plan.rendezvous_time_s == pytest.approx(t[0] + t[1])
@@ -194,10 +194,8 @@ def test_warm_started_plan_matches_a_cold_ipopt_solve(fresh_planner):
         z_cold, f_cold = _cold_ipopt(planner, inputs)
         z = np.concatenate([plan.velocities_mps.ravel(), plan.durations_s])
         assert plan.objective == pytest.approx(f_cold, rel=1e-6)
-        # Legs 1–3 and t₁..t₃ are unique; the abort leg (v₄, t₄) carries no cost, so any
-        # feasible one is optimal and the two solvers may legitimately pick different ones.
-        unique = [0, 1, 2, 3, 4, 5, 8, 9, 10]
-        np.testing.assert_allclose(z[unique], z_cold[unique], rtol=0, atol=1e-4)
+        # The small weight on t₄ makes the abort leg unique too, so every variable must agree.
+        np.testing.assert_allclose(z, z_cold, rtol=0, atol=1e-4)
         checked += plan.status.startswith("sqp")
         x, e, theta, t = _step(x, e, theta, t, plan, blr, rng)
     assert checked >= 1  # the fast warm solver was exercised at least once
@@ -291,7 +289,7 @@ def test_risk_neutral_ignores_the_variance():
     plan = planner.solve(inputs)
     check_plan(planner, inputs, plan)
     t = plan.durations_s
-    assert plan.objective == pytest.approx(t[1] + t[2] - t[0], rel=1e-9)
+    assert plan.objective == pytest.approx(t[1] + t[2] - t[0] + 1e-3 * t[3], rel=1e-9)
 
 
 def test_rendezvous_variance_includes_theta0_variance(fresh_planner):
