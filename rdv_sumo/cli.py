@@ -48,7 +48,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         figures = plots.mission_figures(result, scenario.regression.make_basis(),
                                         scenario.risk.max_risk_J, scenario.uas.reserve_energy_J)
-    write_run(out, result.summary, result.log, figures)
+    written = write_run(out, result.summary, result.log, figures)
     if figures:
         from . import plots
 
@@ -56,7 +56,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(human_summary(result.summary))
     if result.summary["outcome"] == "error":
         print(f"rdv-sumo: error: {result.summary['reason']}", file=sys.stderr)
-    print(f"results    {out}/summary.json, log.parquet" + (", *.png" if figures else ""))
+    print(f"results    {out}/: {', '.join(written)}")
     return 2 if result.summary["outcome"] == "error" else 0
 
 
@@ -96,6 +96,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except (ScenarioError, WorldError) as err:
         print(f"rdv-sumo: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # an output directory that cannot be written, a full disk, ...
+        print(f"rdv-sumo: error: {err.strerror or err}: {err.filename or ''}; choose another "
+              f"--out directory", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("rdv-sumo: interrupted; files already written are complete", file=sys.stderr)

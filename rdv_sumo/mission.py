@@ -69,6 +69,7 @@ class _State:
     last_plan: Plan | None = None  # the last feasible plan before the decision
     flown_since_plan: float = 0.0  # s of its leg 1 flown since
     commit_plan: Plan | None = None  # the last feasible plan after proceeding
+    commit_time: float = 0.0  # s, when it was made
     legs: list[_Leg] = field(default_factory=list)  # the abort path being flown
     pursuit_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
     capture_time: float | None = None
@@ -222,26 +223,27 @@ class Mission:
             if st.phase == "committed":
                 cplan = self._committed(obs, t, st)
                 plan = plan or cplan
-            uas_prev, energy_prev = self.uas.position_m.copy(), self.uas.energy_J
-            self._act(plan, st)
-            # The row is the state at the start of the step, when obs was taken and plan made.
-            log.append(self._row(t, obs, plan, rho, st.phase, uas_prev, energy_prev))
+            uas_prev, energy_prev, phase = self.uas.position_m.copy(), self.uas.energy_J, st.phase
+            self._act(plan, t, st)
+            # The row is the state at the start of the step, when obs was taken and plan made,
+            # and the phase the step was flown in.
+            log.append(self._row(t, obs, plan, rho, phase, uas_prev, energy_prev))
             shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
             self.world.render((float(self.uas.position_m[0]), float(self.uas.position_m[1])),
                               [tuple(map(float, w)) for w in shown.waypoints_m] if shown else [])
 
+            k += 1  # the step [t, t + T_s] has been flown
             if self.uas.depleted:
                 st.outcome, st.reason = "failure", "battery depleted"
                 break
             if st.phase == "done":
                 break
-            if t + ts > c.max_duration_s:
+            if k * ts >= c.max_duration_s - 1e-9:
                 st.outcome, st.reason = "failure", f"not landed within {c.max_duration_s:.0f} s"
                 break
 
             obs = self.world.step()
             self._learn(obs)
-            k += 1
             if st.phase in ("committed", "pursuing") and obs.car_active:
                 car_now = np.asarray(obs.car_xy_m, dtype=float)
                 if _closest_approach(uas_prev, self.uas.position_m, car_prev, car_now) <= c.capture_radius_m:
@@ -267,8 +269,6 @@ class Mission:
         rho = RISK_MEASURES[self.risk.measure](plan, self.world.path, self.uas_config,
                                                self.risk.confidence_z)
         energy_avail = self.uas.energy_J - self.uas_config.reserve_energy_J
-        if plan.abort_energy_J > energy_avail + 1e-6:
-            st.safety_violations += 1
         if plan.decision_time_s <= self.planner.config.decision_time_s:
             decision = decide(plan, self.world.path, self.uas_config, self.risk, energy_avail,
                               rule=self.planner.config.decision_rule)
@@ -297,23 +297,32 @@ class Mission:
             return None
         plan = self.planner.solve(self._inputs(obs), committed=True)
         if plan.ok:
-            st.commit_plan = plan
-        elif st.commit_plan is None or t - (st.decision_time or 0.0) > st.commit_plan.rendezvous_time_s + self.config.time_step_s:
+            st.commit_plan, st.commit_time = plan, t
+        elif (st.commit_plan is None
+              or t - st.commit_time > st.commit_plan.durations_s[1] + self.config.time_step_s):
+            # No new plan and the last one's rendezvous time has passed without a capture.
             st.phase, st.reason, st.legs = "aborting", f"rendezvous lost ({plan.status})", []
         return plan
 
-    def _act(self, plan: Plan | None, st: _State) -> None:
-        """Fly one time step as the phase says."""
+    def _act(self, plan: Plan | None, t: float, st: _State) -> None:
+        """Fly the time step that starts at t (s) as the phase says."""
         ts = self.config.time_step_s
         if st.phase == "deciding" and plan is not None and plan.ok:
             self.uas.fly(plan.velocities_mps[0], ts)
             st.flown_since_plan += ts
+            # Persistent safety, checked on the state actually reached: the rest of the plan's
+            # abort path (what is left of leg 1, then leg 4) still fits above the reserve.
+            t1 = float(plan.durations_s[0])
+            rest = plan.energies_J[0] * max(t1 - ts, 0.0) / t1 + plan.energies_J[3]
+            if rest > self.uas.energy_J - self.uas_config.reserve_energy_J + 1e-6:
+                st.safety_violations += 1
         elif st.phase == "pursuing":
             self.uas.fly(st.pursuit_velocity, ts)
         elif st.phase == "committed" and st.commit_plan is not None:
-            # Leg 2 of the latest feasible commit plan; hover at the point if it is shorter.
+            # What is left of leg 2 of the latest feasible commit plan; then hover at the point.
             leg = st.commit_plan
-            self._fly_legs([_Leg(leg.velocities_mps[1], float(leg.durations_s[1]))], ts)
+            left = max(float(leg.durations_s[1]) - (t - st.commit_time), 0.0)
+            self._fly_legs([_Leg(leg.velocities_mps[1], left)], ts)
         elif st.phase == "landing":
             if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts):
                 st.phase, st.outcome = "done", "rendezvous"
@@ -331,9 +340,11 @@ class Mission:
                 st.phase, st.outcome = "done", "abort"
 
     def _capture(self, car_xy_m: np.ndarray, t: float, st: _State) -> None:
-        """The UAS met the car: it lands on it, drops the parcel and heads for S_L."""
+        """The UAS met the car (within the capture radius): it drops the parcel and heads for S_L.
+
+        The landing on the car itself is the low-level controller's job (paper §I); the UAS
+        keeps the position it flew to, so no metre goes uncharged."""
         st.capture_time = t
-        self.uas.position_m = car_xy_m.copy()
         self.uas.carrying_parcel = False
         if st.phase == "pursuing":
             st.decision = Decision("proceed", math.nan, math.nan, "captured by pursuit")

@@ -67,15 +67,25 @@ def write_figure(path: Path, figure: Any) -> None:
         figure.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=110, bbox_inches="tight")
 
 
+RUN_FIGURES = ("energy.png", "distance.png", "fit.png")
+
+
 def write_run(out_dir: Path, summary: dict[str, Any], log: list[dict[str, Any]],
-              figures: dict[str, Any] | None = None) -> None:
+              figures: dict[str, Any] | None = None) -> list[str]:
     """The outputs of one mission: the log first and the summary last, so a summary on disk
-    always has its log beside it."""
+    always has its log beside it.  Files of an earlier run that this one does not write are
+    removed, so none can pass for this run's.  Returns the names written."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    figures = figures or {}
+    written = []
     if log:
         write_table(out_dir / "log.parquet", log)
-    else:  # an earlier run's log must not pass for this one's
-        (out_dir / "log.parquet").unlink(missing_ok=True)
-    for name, fig in (figures or {}).items():
+        written.append("log.parquet")
+    for name in ("log.parquet", *RUN_FIGURES):
+        if name not in written and name not in figures:
+            (out_dir / name).unlink(missing_ok=True)
+    for name, fig in figures.items():
         write_figure(out_dir / name, fig)
+        written.append(name)
     write_summary(out_dir / "summary.json", summary)
+    return ["summary.json", *written]

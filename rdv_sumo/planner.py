@@ -6,7 +6,8 @@ Four constant-velocity segments leave the UAS position x₀:
   3. to the landing site        x₂ + v₃t₃ = S_L
   4. from x₁ to the abort site  x₁ + v₄t₄ = S_A
 with ‖vᵢ‖ ≤ v_max, tᵢ ≥ t_c, t₁+t₂+t₃ ≤ t_max, t₁+t₄ ≤ t_max, E₁+E₂+E₃ ≤ E_r, E₁+E₄ ≤ E_r and
-cost  w_var·Var[θ_d(T_R)] + t₂ + t₃ − w_t₁·t₁.
+cost  w_var·Var[θ_d(T_R)] + t₂ + t₃ − w_t₁·t₁ (+ a tiny w_abort·t₄ that makes the abort leg,
+which the text leaves free, unique).
 Decision variables are the velocities and durations (12 numbers); everything that changes
 between steps (UAS state, car measurement, posterior) is a parameter, so the problem is built
 once.  After the decision to proceed the same problem is solved with t₁ = 0 and the abort
@@ -51,8 +52,9 @@ class PlannerConfig:
     __optional__ = ("abort_time_weight",)
 
     def __post_init__(self) -> None:
-        if not 0 < self.dwell_time_s < self.horizon_s:
-            raise ValueError("dwell_time_s must lie in (0, horizon_s)")
+        if not 0 < self.dwell_time_s <= self.horizon_s / 3:
+            raise ValueError("dwell_time_s must lie in (0, horizon_s / 3]: legs 1–3 each take "
+                             "at least t_c within the horizon")
         if self.decision_time_s < self.dwell_time_s:
             raise ValueError("decision_time_s (ε) must be at least dwell_time_s (t_c)")
         if self.variance_weight < 0:
@@ -158,7 +160,8 @@ class RendezvousPlanner:
         self.confidence_z = confidence_z
         self.problem = build_problem(config, uas, path, psi, basis_dim, confidence_z)
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
-        self._reference = make_solver(self.problem, "ipopt", config.max_iterations)
+        self._reference = (self._solver if config.solver == "ipopt"
+                           else make_solver(self.problem, "ipopt", config.max_iterations))
         self._bounds = {flag: self._make_bounds(flag) for flag in (False, True)}
         # The same bounds every solve: convert them to CasADi once, not on every call.
         self._bounds_dm = {flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"),
@@ -179,7 +182,7 @@ class RendezvousPlanner:
             [inputs.energy_available_J, inputs.theta0_m, inputs.car_time_s],
             psi0, post.mean, post.cov.ravel(),
             self.uas.landing_m, self.uas.abort_m,
-            [w_var, self.config.decision_time_weight],
+            [w_var, self.config.decision_time_weight, inputs.theta0_var_m2],
         ])
 
     def bounds(self, committed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -264,8 +267,7 @@ class RendezvousPlanner:
                 continue
             elapsed += time.perf_counter() - t_start
             z = sol["x"].full().ravel()
-            plan = self._plan_from(name, z, sol, stats, elapsed, committed, bounds,
-                                   inputs.theta0_var_m2)
+            plan = self._plan_from(name, z, sol, stats, elapsed, committed, bounds)
             if plan.ok:
                 self._warm = (z, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
                 self._warm_committed = committed
@@ -279,10 +281,12 @@ class RendezvousPlanner:
     def _failed_plan(self, inputs: PlanInputs, committed: bool, elapsed: float) -> Plan:
         z = self.initial_guess(inputs, committed)
         return plan_from_solution(self.problem, z, self.parameters(inputs), False,
-                                  "solver raised", elapsed, 0, committed, inputs.theta0_var_m2)
+                                  "solver raised", elapsed, 0, committed)
 
     def reset(self) -> None:
+        """Forget the warm start (the next solve starts from the heuristic guess)."""
         self._warm = None
+        self._warm_source = ""
 
     def _shifted_warm_start(self, elapsed_s: float, committed: bool) -> np.ndarray:
         """The last solution moved forward by the time since it was computed (the usual MPC
@@ -294,14 +298,14 @@ class RendezvousPlanner:
         return z
 
     def _plan_from(self, name: str, z: np.ndarray, sol: dict, stats: dict, elapsed: float,
-                   committed: bool, bounds: dict, extra_var_m2: float) -> Plan:
+                   committed: bool, bounds: dict) -> Plan:
         x = np.concatenate([z, sol["g"].full().ravel()])
         lo, hi = self._bounds[committed][4:]
         # Trust no solver's word alone: the solution must satisfy every row (NaN fails too).
         ok = bool(stats.get("success", False)) and bool(np.all(x >= lo) and np.all(x <= hi))
         status = f"{name}:{stats.get('return_status', '')}"
         return plan_from_solution(self.problem, z, bounds["p"], ok, status, elapsed,
-                                  int(stats.get("iter_count", 0)), committed, extra_var_m2)
+                                  int(stats.get("iter_count", 0)), committed)
 
 
 _FEAS_TOL = 1e-6
@@ -321,10 +325,8 @@ def constraints_hold(z: np.ndarray, g: np.ndarray, bounds: dict, tol: float = _F
 
 
 def plan_from_solution(problem: _Problem, z: np.ndarray, p: np.ndarray, ok: bool, status: str,
-                       elapsed: float, iterations: int, committed: bool,
-                       extra_var_m2: float = 0.0) -> Plan:
-    """A Plan from decision variables z and parameters p; `extra_var_m2` is Var[θ₀], which
-    adds to the predicted variance but not to the OCP (it is a constant there)."""
+                       elapsed: float, iterations: int, committed: bool) -> Plan:
+    """A Plan from decision variables z and parameters p."""
     # One stacked output: a single DM → numpy conversion is most of the cost of this call.
     out = problem.evaluate(z, p).full().ravel()
     theta_r, var, obj = out[12:15]
@@ -333,7 +335,7 @@ def plan_from_solution(problem: _Problem, z: np.ndarray, p: np.ndarray, ok: bool
               out[8:12].copy()]
     for a in arrays:
         a.flags.writeable = False
-    return Plan(ok, status, *arrays, float(theta_r), float(var) + extra_var_m2, float(obj),
+    return Plan(ok, status, *arrays, float(theta_r), float(var), float(obj),
                 elapsed, iterations, committed)
 
 
@@ -359,12 +361,13 @@ def build_problem(config: PlannerConfig, uas: UASConfig, path: Path, psi: Psi, d
     s_abort = ca.SX.sym("s_abort", 2)
     w_var = ca.SX.sym("w_var")
     w_t1 = ca.SX.sym("w_t1")
-    p = ca.vertcat(x0, e_avail, theta0, car_t0, psi0, mu, sigma, s_land, s_abort, w_var, w_t1)
+    var0 = ca.SX.sym("var0")  # Var[θ₀]: the measured start is uncertain too
+    p = ca.vertcat(x0, e_avail, theta0, car_t0, psi0, mu, sigma, s_land, s_abort, w_var, w_t1, var0)
 
     t_r = t[0] + t[1]
     psi_r = psi.cumulative_ca(car_t0 + t_r) - psi0
     theta_r = theta0 + ca.dot(mu, psi_r)
-    var = ca.dot(psi_r, ca.mtimes(ca.reshape(sigma, dim, dim), psi_r))
+    var = ca.dot(psi_r, ca.mtimes(ca.reshape(sigma, dim, dim), psi_r)) + var0
     rdv = path.position_ca(theta_r)
 
     x1 = x0 + v[0] * t[0]
@@ -414,7 +417,7 @@ def make_solver(problem: _Problem, solver: SolverName, max_iterations: int = 100
             "qpsol": "qrqp",
             "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
                               "error_on_fail": False},
-            # The abort leg carries no cost, so the exact Hessian is singular there: clip it.
+            # The cost is linear in the durations, so the exact Hessian is singular: clip it.
             "convexify_strategy": "eigen-clip",
             "max_iter": max_iterations,
             "print_header": False,

@@ -1,7 +1,7 @@
 """Risk measures on a plan, and the proceed/abort rule checked once, when t₁ ≤ ε.
 
-A risk measure maps (plan, route, UAS, confidence z) to joules, so adding one (CVaR, say) is
-one new function registered in `RISK_MEASURES`.
+A decision risk measure maps (plan, route, UAS, confidence z) to joules, so adding one (CVaR,
+say) is one new function registered in `RISK_MEASURES`.
 """
 
 from __future__ import annotations
@@ -66,14 +66,16 @@ def downside_potential(plan: Plan, path: Path, uas: UASConfig, z: float) -> floa
     return max(0.0, worst_case_mission_energy_J(plan, path, uas, z) - plan.energies_J[0] - nominal)
 
 
-def variance_risk(plan: Plan, path: Path, uas: UASConfig, z: float) -> float:
+def variance_risk(plan: Plan, path: Path | None = None, uas: UASConfig | None = None,
+                  z: float = 0.0) -> float:
     """ρ_R = Var[θ_d(T_R)] (m²): the measure the planner minimises."""
     return float(plan.rendezvous_var_m2)
 
 
+# Measures in joules, comparable with E_risk^max.  (ρ_R = variance_risk, in m², is what the
+# planner minimises; it is not a decision measure.)
 RISK_MEASURES: dict[str, RiskMeasure] = {
     "downside_potential": downside_potential,
-    "variance": variance_risk,
 }
 
 

@@ -260,6 +260,12 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
                 (_LONLAT_KEYS[k], _convert(v, tuple[float, float], k, f"{where} [uas]"))
                 for k, v in sorted(lonlat.items()))
         configs[section] = from_table(cls, table, f"{where} [{section}]")
+    ts, planner = configs["mission"].time_step_s, configs["planner"]
+    if ts > planner.dwell_time_s:
+        # A leg shorter than one step would be overflown: v₁ is held for a whole step.
+        raise ScenarioError(f"{where}: [mission] time_step_s = {ts:g} is longer than [planner] "
+                            f"dwell_time_s = {planner.dwell_time_s:g}; every leg must last at "
+                            f"least one step: raise dwell_time_s or shorten the step")
     world_table = data.get(world_section)
     if not isinstance(world_table, dict):
         raise ScenarioError(f"{where}: world = '{world}' needs a [{world_section}] table")

@@ -44,6 +44,7 @@ class UASConfig:
 
     @property
     def usable_energy_J(self) -> float:
+        """Energy at take-off that plans may spend (J): all but the reserve."""
         return self.initial_energy_J - self.reserve_energy_J
 
 

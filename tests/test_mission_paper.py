@@ -80,7 +80,8 @@ def test_persistent_safety(missions, name, seed):
     assert s["energy_left_J"] == pytest.approx(s["min_energy_J"])
     assert s["energy_left_J"] < log["energy_J"].min()
     # landed where it should, within the tolerance
-    assert log.iloc[-1]["phase"] == "done"
+    # the last row is the step flown home, in the phase that flew it
+    assert log.iloc[-1]["phase"] == {"rendezvous": "landing", "abort": "aborting"}[s["outcome"]]
     x, y = s["final_position_m"]
     assert np.hypot(x - 500.0, y - 0.0) <= 1.0 + 1e-9
 
@@ -89,7 +90,8 @@ def test_persistent_safety(missions, name, seed):
 def test_log_is_one_row_per_step(missions, name):
     res = missions[name, 0]
     log = pd.DataFrame(res.log)
-    n = int(round(res.summary["mission_time_s"])) + 1
+    # mission_time_s is the end of the last step flown; a row starts each step
+    n = int(round(res.summary["mission_time_s"]))
     assert len(log) == n
     np.testing.assert_array_equal(log["time_s"].to_numpy(), np.arange(n, dtype=float))
     # energy only goes down, and by no more than v_max flight costs per step
@@ -174,7 +176,7 @@ def test_cli_run_writes_summary_log_and_figures(cli_run, missions):
     log = pd.read_parquet(out / "log.parquet")
     for col in LOG_COLUMNS:
         assert col in log.columns, col
-    assert len(log) == int(round(summary["mission_time_s"])) + 1
+    assert len(log) == int(round(summary["mission_time_s"]))  # a row per step flown
     np.testing.assert_array_equal(log["time_s"].to_numpy(), np.arange(len(log), dtype=float))
     ref = pd.DataFrame(missions["low", 1].log)
     np.testing.assert_allclose(log["energy_J"], ref["energy_J"], rtol=0, atol=0)

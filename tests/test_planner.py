@@ -136,7 +136,7 @@ def test_problem_layout(planner):
     inputs = first_inputs(blr)
     p = planner.parameters(inputs)
     assert p.shape == (planner.problem.n_param,)
-    assert p.size == 2 + 3 + 2 + 2 + 4 + 2 + 2 + 2
+    assert p.size == 2 + 3 + 2 + 2 + 4 + 2 + 2 + 2 + 1  # … weights, Var[θ₀]
     lbx, ubx, lbg, ubg = planner.bounds(False)
     vmax = planner.uas.max_speed_mps
     np.testing.assert_array_equal(lbx, [-vmax] * 8 + [1.0] * 4)
@@ -285,7 +285,7 @@ def test_risk_neutral_ignores_the_variance():
     blr, _ = warm_regression(0)
     inputs = first_inputs(blr)
     planner = make_planner(PlannerConfig(kind="risk_neutral"))
-    assert planner.parameters(inputs)[-2] == 0.0
+    assert planner.parameters(inputs)[-3] == 0.0  # w_var
     plan = planner.solve(inputs)
     check_plan(planner, inputs, plan)
     t = plan.durations_s

@@ -154,11 +154,11 @@ def test_decide_without_risk_check_uses_only_the_nominal_plan(plan):
     assert d.action == "abort" and "exceeds" in d.reason
 
 
-def test_variance_measure_is_selectable(plan):
-    cfg = RiskConfig(measure="variance", max_risk_J=plan.rendezvous_var_m2 * 0.5)
-    d = decide(plan, ROAD, UAS_CFG, cfg, 7800.0)
-    assert d.rho_J == plan.rendezvous_var_m2
-    assert d.action == "abort"
+def test_variance_is_not_a_decision_measure(plan):
+    # ρ_R is in m² and E_risk^max in J: comparing them would be a unit error.
+    with pytest.raises(ValueError, match="downside_potential"):
+        RiskConfig(measure="variance")
+    assert variance_risk(plan) == plan.rendezvous_var_m2
 
 
 @pytest.mark.parametrize("kwargs", [dict(measure="cvar"), dict(confidence_z=0.0),

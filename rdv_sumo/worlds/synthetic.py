@@ -62,7 +62,8 @@ class SyntheticWorld:
         return self._ts
 
     def _speed(self, t: float) -> float:
-        return self.config.driver_speed_factor * float(self._profile.mean(t))
+        # The paper's profile turns negative after its decay time; a car stops, it does not reverse.
+        return max(0.0, self.config.driver_speed_factor * float(self._profile.mean(t)))
 
     def reset(self) -> Observation:
         self._rng = np.random.default_rng(self._seed)
