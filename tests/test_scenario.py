@@ -328,3 +328,8 @@ def test_cli_run_with_a_missing_history_file_exits_2(tmp_path, monkeypatch, caps
     _, err = capsys.readouterr()
     assert code == 2
     assert "nowhere.parquet" in err or "history" in err
+
+
+def test_time_step_longer_than_the_dwell_time_is_refused():
+    with pytest.raises(ScenarioError, match="time_step_s = 2 is longer than \\[planner\\] dwell_time_s"):
+        load_scenario(ROOT / "scenarios" / "paper_low_risk.toml", {"mission.time_step_s": 2.0})
