@@ -20,7 +20,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from rdv_sumo.batch import TIMING_COLUMNS, default_workers, parse_sweep, read_rows, run_batch
+from rdv_sumo.batch.rows import TIMING_COLUMNS, read_rows
+from rdv_sumo.batch.run import default_workers, run_batch
+from rdv_sumo.batch.sweep import parse_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,24 +41,34 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=1, help="alternate runs, keep the best")
     args = parser.parse_args()
 
-    sweep = parse_sweep({"name": "benchmark", "base": str(Path(args.scenario).resolve()),
-                         "grid": {"seed": {"start": 0, "count": args.missions}}},
-                        ROOT, where="benchmark")
+    sweep = parse_sweep(
+        {
+            "name": "benchmark",
+            "base": str(Path(args.scenario).resolve()),
+            "grid": {"seed": {"start": 0, "count": args.missions}},
+        },
+        ROOT,
+        where="benchmark",
+    )
     task = sweep.tasks[0]
     cpus = default_workers()
-    print(f"{task.scenario.get('name')}: {len(sweep.tasks)} missions (seeds 0–"
-          f"{args.missions - 1}), planner {task.scenario['planner']['kind']}, {cpus} CPUs "
-          f"available" + ("" if cpus >= 2 else " — 2 workers cannot run in parallel here"),
-          flush=True)
+    print(
+        f"{task.scenario.get('name')}: {len(sweep.tasks)} missions (seeds 0–"
+        f"{args.missions - 1}), planner {task.scenario['planner']['kind']}, {cpus} CPUs "
+        f"available" + ("" if cpus >= 2 else " — 2 workers cannot run in parallel here"),
+        flush=True,
+    )
     best: dict[int, tuple[float, float]] = {}
     rows: dict[int, pd.DataFrame] = {}
     with tempfile.TemporaryDirectory(prefix="rdv-sumo-bench-") as tmp:
         for r in range(args.repeat):
             for workers in (1, 2):
                 rate, wall, frame = measure(sweep, workers, Path(tmp), f"w{workers}-r{r}")
-                print(f"  run {r + 1}, {workers} worker{'s' * (workers > 1)}: "
-                      f"{len(sweep.tasks)} missions in {wall:6.1f} s → {rate:7,.0f} missions/hour",
-                      flush=True)
+                print(
+                    f"  run {r + 1}, {workers} worker{'s' * (workers > 1)}: "
+                    f"{len(sweep.tasks)} missions in {wall:6.1f} s → {rate:7,.0f} missions/hour",
+                    flush=True,
+                )
                 if workers not in best or rate > best[workers][0]:
                     best[workers] = (rate, wall)
                 rows[workers] = frame
@@ -68,17 +80,30 @@ def main() -> int:
     mean_mission_s = float(rows[2]["wall_time_s"].mean())
     print(f"1 worker : {rate1:7,.0f} missions/hour")
     print(f"2 workers: {rate2:7,.0f} missions/hour")
-    print(f"ratio {ratio:.2f}× (target ≥ 1.8×: {'met' if ratio >= 1.8 else 'NOT met'}); "
-          f"2 workers ≥ 1,000 missions/hour: {'met' if rate2 >= 1000 else 'NOT met'}; "
-          f"mean mission {mean_mission_s:.2f} s; outcomes {outcomes}; rows of the two runs "
-          f"{'identical' if identical else 'DIFFER'}")
-    print(json.dumps({
-        "scenario": task.scenario.get("name"), "missions": len(sweep.tasks),
-        "missions_per_hour_1": round(rate1, 1), "missions_per_hour_2": round(rate2, 1),
-        "ratio": round(ratio, 3), "wall_s_1": round(best[1][1], 2), "wall_s_2": round(best[2][1], 2),
-        "mean_mission_s": round(mean_mission_s, 3), "cpus": cpus, "repeat": args.repeat,
-        "rows_identical": identical, "python": sys.version.split()[0],
-    }))
+    print(
+        f"ratio {ratio:.2f}× (target ≥ 1.8×: {'met' if ratio >= 1.8 else 'NOT met'}); "
+        f"2 workers ≥ 1,000 missions/hour: {'met' if rate2 >= 1000 else 'NOT met'}; "
+        f"mean mission {mean_mission_s:.2f} s; outcomes {outcomes}; rows of the two runs "
+        f"{'identical' if identical else 'DIFFER'}"
+    )
+    print(
+        json.dumps(
+            {
+                "scenario": task.scenario.get("name"),
+                "missions": len(sweep.tasks),
+                "missions_per_hour_1": round(rate1, 1),
+                "missions_per_hour_2": round(rate2, 1),
+                "ratio": round(ratio, 3),
+                "wall_s_1": round(best[1][1], 2),
+                "wall_s_2": round(best[2][1], 2),
+                "mean_mission_s": round(mean_mission_s, 3),
+                "cpus": cpus,
+                "repeat": args.repeat,
+                "rows_identical": identical,
+                "python": sys.version.split()[0],
+            }
+        )
+    )
     return 0 if identical else 1
 
 

@@ -16,7 +16,8 @@ import statistics
 import time
 from pathlib import Path
 
-from rdv_sumo.scenario import build_mission, load_profile, load_scenario, make_world
+from rdv_sumo.mission.build import build_mission, load_profile, make_world
+from rdv_sumo.mission.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,11 +63,12 @@ def timed_mission(scenario, seed: int) -> tuple[list[float], list[float]]:
         world.close()
     warm = scenario.mission.warmup_steps
     bare_mission = bare[warm:]  # the warm-up steps are SUMO only
-    whole = [b - a for a, b in zip(marks[warm:], marks[warm + 1:])]
-    phases = [row["phase"] for row in result.log]
+    whole = [b - a for a, b in zip(marks[warm:], marks[warm + 1 :])]
+    phases = [row.phase for row in result.log]
     planning = [i for i, p in enumerate(phases[: len(whole)]) if p in ("deciding", "committed")]
-    return [bare_mission[i + 1] for i in planning if i + 1 < len(bare_mission)], \
-        [whole[i] for i in planning]
+    return [bare_mission[i + 1] for i in planning if i + 1 < len(bare_mission)], [
+        whole[i] for i in planning
+    ]
 
 
 def main() -> None:
@@ -82,8 +84,12 @@ def main() -> None:
         whole += w
     bare_ms = statistics.median(bare) * 1e3
     whole_ms = statistics.median(whole) * 1e3
-    figures = {"steps": len(whole), "bare_step_ms": round(bare_ms, 4),
-               "mission_step_ms": round(whole_ms, 4), "ratio": round(whole_ms / bare_ms, 3)}
+    figures = {
+        "steps": len(whole),
+        "bare_step_ms": round(bare_ms, 4),
+        "mission_step_ms": round(whole_ms, 4),
+        "ratio": round(whole_ms / bare_ms, 3),
+    }
     print(f"Berlin-Adlershof, {args.seeds} missions, {len(whole)} planning steps")
     print(f"bare SUMO step     median {bare_ms:.3f} ms")
     print(f"full mission step  median {whole_ms:.3f} ms  ({figures['ratio']:.2f}x bare SUMO)")

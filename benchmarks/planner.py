@@ -15,11 +15,18 @@ import statistics
 import time
 from pathlib import Path
 
-from rdv_sumo.planner import PlanInputs, RendezvousPlanner, build_problem, make_solver, plan_from_solution
-from rdv_sumo.planner import constraints_hold
-from rdv_sumo.scenario import build_mission, load_profile, load_scenario, make_world
-
 import numpy as np
+
+from rdv_sumo.core.planner import (
+    PlanInputs,
+    RendezvousPlanner,
+    build_problem,
+    constraints_hold,
+    make_solver,
+    plan_from_solution,
+)
+from rdv_sumo.mission.build import build_mission, load_profile, make_world
+from rdv_sumo.mission.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,8 +55,9 @@ def record_problems(scenario_file: Path, seed: int) -> tuple[list[PlanInputs], o
 
 def rebuilt_solve(planner: RendezvousPlanner, inputs: PlanInputs):
     """The paper's way: write the model and create the solver anew, solve cold with Ipopt."""
-    problem = build_problem(planner.config, planner.uas, planner.path, planner.psi, planner.dim,
-                            planner.confidence_z)
+    problem = build_problem(
+        planner.config, planner.uas, planner.path, planner.psi, planner.dim, planner.confidence_z
+    )
     solver = make_solver(problem, "ipopt", planner.config.max_iterations)
     p = planner.parameters(inputs)
     lbx, ubx, lbg, ubg = planner.bounds(False)
@@ -87,9 +95,12 @@ def main() -> None:
                 total += 1
                 fast_path += warm.status.startswith("sqp:")
                 if warm.ok and cold.ok:
-                    objective_gap.append(abs(warm.objective - cold.objective) / max(1.0, abs(cold.objective)))
+                    objective_gap.append(
+                        abs(warm.objective - cold.objective) / max(1.0, abs(cold.objective))
+                    )
                 same_decision += (warm.ok == cold.ok) and (
-                    not warm.ok or (warm.decision_time_s <= eps) == (cold.decision_time_s <= eps))
+                    not warm.ok or (warm.decision_time_s <= eps) == (cold.decision_time_s <= eps)
+                )
     warm_med = statistics.median(warm_ms)
     rebuild_med = statistics.median(rebuild_ms)
     figures = {
@@ -103,8 +114,10 @@ def main() -> None:
         "max_relative_objective_gap": float(f"{max(objective_gap):.3g}") if objective_gap else None,
     }
     print(f"{total} OCP solves from {2 * args.seeds} paper missions")
-    print(f"warm (built once):   median {warm_med:.3f} ms, p90 {figures['warm_p90_ms']:.3f} ms, "
-          f"fast path on {100 * fast_path / total:.0f} %")
+    print(
+        f"warm (built once):   median {warm_med:.3f} ms, p90 {figures['warm_p90_ms']:.3f} ms, "
+        f"fast path on {100 * fast_path / total:.0f} %"
+    )
     print(f"rebuilt every solve: median {rebuild_med:.3f} ms")
     print(f"ratio {figures['ratio']:.1f}x; decisions identical on {same_decision}/{total} problems")
     print(json.dumps(figures))

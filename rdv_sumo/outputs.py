@@ -10,9 +10,10 @@ import json
 import math
 import os
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import pandas as pd
 
@@ -45,6 +46,11 @@ def jsonable(value: Any) -> Any:
     return value
 
 
+def canonical_json(value: Any) -> str:
+    """Compact JSON with sorted keys: equal values give equal text (task ids, group keys)."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=False, default=str)
+
+
 def summary_json(summary: dict[str, Any]) -> str:
     """Canonical text: sorted keys, NaN as null, so equal summaries are equal bytes."""
     clean = {k: jsonable(v) for k, v in summary.items()}
@@ -70,8 +76,12 @@ def write_figure(path: Path, figure: Any) -> None:
 RUN_FIGURES = ("energy.png", "distance.png", "fit.png")
 
 
-def write_run(out_dir: Path, summary: dict[str, Any], log: list[dict[str, Any]],
-              figures: dict[str, Any] | None = None) -> list[str]:
+def write_run(
+    out_dir: Path,
+    summary: dict[str, Any],
+    log: list[dict[str, Any]],
+    figures: dict[str, Any] | None = None,
+) -> list[str]:
     """The outputs of one mission: the log first and the summary last, so a summary on disk
     always has its log beside it.  Files of an earlier run that this one does not write are
     removed, so none can pass for this run's.  Returns the names written."""

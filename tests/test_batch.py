@@ -20,22 +20,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from rdv_sumo import batch
-from rdv_sumo.batch import (
-    LocalEngine,
-    SweepError,
-    Task,
-    load_sweep,
-    make_row,
-    read_rows,
-    run_batch,
-    run_task,
-    task_id_for,
-    write_row,
-    write_sweep_json,
-)
-from rdv_sumo.cli import main
-from rdv_sumo.report import build_report, newcombe_interval, wilson_interval
+from rdv_sumo.batch import engines
+from rdv_sumo.batch import rows as batch_rows
+from rdv_sumo.batch.engines import LocalEngine, run_task
+from rdv_sumo.batch.report import build_report, newcombe_interval, wilson_interval
+from rdv_sumo.batch.rows import make_row, read_rows, write_row
+from rdv_sumo.batch.run import run_batch, write_sweep_json
+from rdv_sumo.batch.sweep import SweepError, Task, load_sweep, task_id_for
+from rdv_sumo.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SCEN = ROOT / "scenarios"
@@ -51,8 +43,9 @@ def _sweep(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
 
 
 def _compare(rows: pd.DataFrame) -> pd.DataFrame:
-    return rows.drop(columns=list(batch.TIMING_COLUMNS)).sort_values(
-        "task_id", ignore_index=True)
+    return rows.drop(columns=list(batch_rows.TIMING_COLUMNS)).sort_values(
+        "task_id", ignore_index=True
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -65,7 +58,8 @@ def test_example_sweep_expands_to_the_grid():
     assert sweep.name == "example"
     assert len(sweep.tasks) == 6
     assert [(t.params["planner.kind"], t.seed) for t in sweep.tasks] == [
-        (k, s) for k in ("risk_aware", "risk_neutral") for s in (0, 1, 2)]
+        (k, s) for k in ("risk_aware", "risk_neutral") for s in (0, 1, 2)
+    ]
     assert all(Path(t.source) == HIGH for t in sweep.tasks)
     assert sweep.parameters == {"base": "string", "seed": "int64", "planner.kind": "string"}
     assert sweep.tasks[3].overrides == {"planner.kind": "risk_neutral"}
@@ -79,8 +73,13 @@ def test_baselines_sweep_covers_kinds_scenarios_and_seeds():
     sweep = load_sweep(ROOT / "sweeps" / "baselines.toml")
     combos = {(Path(t.base).stem, t.params["planner.kind"], t.seed) for t in sweep.tasks}
     assert len(sweep.tasks) == len(combos) == 5 * 2 * 20
-    assert {c[1] for c in combos} == {"risk_aware", "risk_neutral", "robust", "prior_only",
-                                      "pursuit"}
+    assert {c[1] for c in combos} == {
+        "risk_aware",
+        "risk_neutral",
+        "robust",
+        "prior_only",
+        "pursuit",
+    }
     assert {c[0] for c in combos} == {"paper_high_risk", "berlin_adlershof"}
     assert {c[2] for c in combos} == set(range(20))
 
@@ -103,20 +102,31 @@ base = "{LOW}"
 """
     sweep = load_sweep(_sweep(tmp_path, text))
     assert len(sweep.tasks) == 2 * 2 * 2
-    assert list(sweep.parameters) == ["base", "seed", "planner.kind",
-                                      "measurement.speed_noise_std_mps", "risk.max_risk_J"]
+    assert list(sweep.parameters) == [
+        "base",
+        "seed",
+        "planner.kind",
+        "measurement.speed_noise_std_mps",
+        "risk.max_risk_J",
+    ]
     assert sweep.parameters["risk.max_risk_J"] == "int64"
     first, last = sweep.tasks[0], sweep.tasks[-1]
-    assert first.params == {"base": str(HIGH), "seed": 5, "planner.kind": "risk_aware",
-                            "measurement.speed_noise_std_mps": 3.0, "risk.max_risk_J": None}
+    assert first.params == {
+        "base": str(HIGH),
+        "seed": 5,
+        "planner.kind": "risk_aware",
+        "measurement.speed_noise_std_mps": 3.0,
+        "risk.max_risk_J": None,
+    }
     assert first.scenario["mission"]["max_duration_s"] == 400.0
     assert first.scenario["measurement"]["speed_noise_std_mps"] == 3.0
     assert last.params["base"] == str(LOW) and last.seed == 6
     assert last.scenario["risk"]["max_risk_J"] == 300
     assert last.scenario["name"] == "paper_low_risk"
     # without a seed anywhere, the base scenario's seed
-    plain = load_sweep(_sweep(tmp_path, f'base = "{HIGH}"\n[grid]\n"risk.max_risk_J" = [100.0]\n',
-                              "plain.toml"))
+    plain = load_sweep(
+        _sweep(tmp_path, f'base = "{HIGH}"\n[grid]\n"risk.max_risk_J" = [100.0]\n', "plain.toml")
+    )
     assert [t.seed for t in plain.tasks] == [0]
 
 
@@ -124,39 +134,51 @@ def test_base_relative_to_the_sweep_file_and_ids_follow_content(tmp_path):
     (tmp_path / "sub").mkdir()
     (tmp_path / "sc").mkdir()
     # the same scenario with other comments and key order: the same missions
-    lines = [line.split("#")[0].rstrip() for line in HIGH.read_text().splitlines()
-             if not line.lstrip().startswith("#")]
+    lines = [
+        line.split("#")[0].rstrip()
+        for line in HIGH.read_text().splitlines()
+        if not line.lstrip().startswith("#")
+    ]
     top = [line for line in lines[:6] if line and not line.startswith("[")]
     assert [line.split(" =")[0] for line in top] == ["name", "description", "world", "seed"]
-    shuffled = "\n".join(top[::-1] + lines[len(top):])
+    shuffled = "\n".join(top[::-1] + lines[len(top) :])
     (tmp_path / "sc" / "copy.toml").write_text(shuffled + "\n")
     grid = '[grid]\n"planner.kind" = ["risk_aware", "risk_neutral"]\nseed = [0, 1]\n'
     a = load_sweep(_sweep(tmp_path / "sub", 'base = "../sc/copy.toml"\n' + grid))
     b = load_sweep(_sweep(tmp_path, f'base = "{HIGH}"\n' + grid))
     assert [t.task_id for t in a.tasks] == [t.task_id for t in b.tasks]
     # setting a key to the base's value is the same mission; another value is another one
-    same = load_sweep(_sweep(tmp_path, f'base = "{HIGH}"\n[grid]\n"risk.max_risk_J" = [200.0, 250.0]'
-                             f'\n"planner.kind" = ["risk_aware"]\nseed = [0]\n', "same.toml"))
+    same = load_sweep(
+        _sweep(
+            tmp_path,
+            f'base = "{HIGH}"\n[grid]\n"risk.max_risk_J" = [200.0, 250.0]'
+            f'\n"planner.kind" = ["risk_aware"]\nseed = [0]\n',
+            "same.toml",
+        )
+    )
     assert same.tasks[0].task_id == b.tasks[0].task_id
     assert same.tasks[1].task_id not in {t.task_id for t in b.tasks}
     assert task_id_for({"name": "x", "description": "a"}, 1) == task_id_for({"name": "x"}, 1)
     assert task_id_for({"name": "x"}, 1) != task_id_for({"name": "x"}, 2)
 
 
-@pytest.mark.parametrize("text, message", [
-    ('[grid]\nseed = [0]\n', "no base scenario"),
-    ('base = "missing.toml"\n', "not found"),
-    ('base = "{HIGH}"\n[grid]\n"planner.kind" = "risk_aware"\n', "non-empty list"),
-    ('base = "{HIGH}"\n[grid]\n"planner.knd" = ["a"]\n', "unknown key 'knd'"),
-    ('base = "{HIGH}"\n[grid]\n"planner.kind" = ["risk_aware", "bogus"]\n', "'bogus'"),
-    ('base = "{HIGH}"\n[grid]\nseed = [0, -1]\n', "seed must be an integer >= 0"),
-    ('base = "{HIGH}"\n[grid]\nseed = {{ start = 0 }}\n', "seed range"),
-    ('base = "{HIGH}"\n[fixed]\nseed = 1\n[grid]\nseed = [0]\n', "in [fixed] and swept"),
-    ('base = "{HIGH}"\n[[cases]]\nseed = 1\n[[cases]]\nseed = 1\n', "same mission"),
-    ('base = "{HIGH}"\nbogus = 1\n', "unknown key or table 'bogus'"),
-    ('base = "{HIGH}"\n[grid]\nseed = [0]\n[[cases]]\nseed = 1\n', "also swept"),
-    ('base = ["{HIGH}"]\n[grid]\nbase = ["{LOW}"]\n', "give it once"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[grid]\nseed = [0]\n", "no base scenario"),
+        ('base = "missing.toml"\n', "not found"),
+        ('base = "{HIGH}"\n[grid]\n"planner.kind" = "risk_aware"\n', "non-empty list"),
+        ('base = "{HIGH}"\n[grid]\n"planner.knd" = ["a"]\n', "unknown key 'knd'"),
+        ('base = "{HIGH}"\n[grid]\n"planner.kind" = ["risk_aware", "bogus"]\n', "'bogus'"),
+        ('base = "{HIGH}"\n[grid]\nseed = [0, -1]\n', "seed must be an integer >= 0"),
+        ('base = "{HIGH}"\n[grid]\nseed = {{ start = 0 }}\n', "seed range"),
+        ('base = "{HIGH}"\n[fixed]\nseed = 1\n[grid]\nseed = [0]\n', "in [fixed] and swept"),
+        ('base = "{HIGH}"\n[[cases]]\nseed = 1\n[[cases]]\nseed = 1\n', "same mission"),
+        ('base = "{HIGH}"\nbogus = 1\n', "unknown key or table 'bogus'"),
+        ('base = "{HIGH}"\n[grid]\nseed = [0]\n[[cases]]\nseed = 1\n', "also swept"),
+        ('base = ["{HIGH}"]\n[grid]\nbase = ["{LOW}"]\n', "give it once"),
+    ],
+)
 def test_sweep_errors_name_the_problem(tmp_path, text, message):
     with pytest.raises(SweepError, match=None) as err:
         load_sweep(_sweep(tmp_path, text.format(HIGH=HIGH, LOW=LOW)))
@@ -175,22 +197,36 @@ def test_invalid_point_is_named(tmp_path):
 
 
 def test_killed_batch_resumes_with_one_row_per_mission(tmp_path, capsys):
-    sweep_file = _sweep(tmp_path, f"""
+    sweep_file = _sweep(
+        tmp_path,
+        f"""
 base = "{HIGH}"
 [grid]
 "planner.kind" = ["risk_aware", "risk_neutral", "prior_only"]
 seed = {{ start = 0, count = 12 }}
-""")
+""",
+    )
     out = tmp_path / "out"
     rows_dir = out / "rows"
-    cmd = [sys.executable, "-m", "rdv_sumo.cli", "batch", str(sweep_file), "--workers", "2",
-           "--out", str(out), "--no-progress"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+    cmd = [
+        sys.executable,
+        "-m",
+        "rdv_sumo.cli",
+        "batch",
+        str(sweep_file),
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and proc.poll() is None:
-            if len(batch.done_task_ids(rows_dir)) >= 4:
+            if len(batch_rows.done_task_ids(rows_dir)) >= 4:
                 break
             time.sleep(0.02)
         assert proc.poll() is None, proc.stderr.read().decode()
@@ -201,8 +237,9 @@ seed = {{ start = 0, count = 12 }}
     first = {p.name: p.stat().st_mtime_ns for p in rows_dir.glob("*.parquet")}
     total = 36
     assert 4 <= len(first) < total
-    assert main(["batch", str(sweep_file), "--workers", "2", "--out", str(out),
-                 "--no-progress"]) == 0
+    assert (
+        main(["batch", str(sweep_file), "--workers", "2", "--out", str(out), "--no-progress"]) == 0
+    )
     printed = capsys.readouterr().out
     assert f"{total - len(first)} missions run" in printed
     assert f"{len(first)} skipped as done" in printed
@@ -226,7 +263,7 @@ def exploding_runner(task: Task) -> dict:
         raise RuntimeError("boom in the planner")
     if task.seed == 2 and task.params.get("planner.kind") == "risk_neutral":
         os._exit(3)
-    return batch.run_mission(task)
+    return engines.run_mission(task)
 
 
 def test_mission_that_raises_or_kills_its_worker_becomes_an_error_row(tmp_path):
@@ -258,7 +295,9 @@ def test_mission_that_raises_or_kills_its_worker_becomes_an_error_row(tmp_path):
 @pytest.mark.sumo
 def test_dask_local_cluster_gives_the_process_pool_rows(tmp_path):
     distributed = pytest.importorskip("distributed")
-    sweep_file = _sweep(tmp_path, f"""
+    sweep_file = _sweep(
+        tmp_path,
+        f"""
 [[cases]]
 base = "{HIGH}"
 "planner.kind" = "risk_aware"
@@ -275,13 +314,16 @@ seed = 2
 base = "{BERLIN}"
 "planner.kind" = "risk_aware"
 seed = 0
-""")
+""",
+    )
     sweep = load_sweep(sweep_file)
     pool = run_batch(sweep, tmp_path / "pool", workers=2, progress=False)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
-        dask = run_batch(sweep, tmp_path / "dask", scheduler=cluster.scheduler_address,
-                         progress=False)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        dask = run_batch(
+            sweep, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False
+        )
     assert pool.ran == dask.ran == 4
     a, b = read_rows(tmp_path / "pool"), read_rows(tmp_path / "dask")
     pd.testing.assert_frame_equal(_compare(a), _compare(b))
@@ -311,27 +353,40 @@ def test_wilson_and_newcombe_intervals():
 
 def _hand_made_dataset(tmp_path: Path) -> Path:
     """10 seeds x 2 planners on one base: known outcomes, energies and decision times."""
-    sweep = load_sweep(_sweep(tmp_path, f"""
+    sweep = load_sweep(
+        _sweep(
+            tmp_path,
+            f"""
 name = "hand"
 base = "{HIGH}"
 [grid]
 "planner.kind" = ["risk_aware", "risk_neutral"]
 seed = {{ start = 0, count = 10 }}
-"""))
+""",
+        )
+    )
     out = tmp_path / "out"
     (out / "rows").mkdir(parents=True)
     write_sweep_json(out, sweep)
-    outcomes = {"risk_aware": ["rendezvous"] * 7 + ["abort"] * 3,
-                "risk_neutral": ["rendezvous"] * 8 + ["failure"] * 1 + ["error"]}
+    outcomes = {
+        "risk_aware": ["rendezvous"] * 7 + ["abort"] * 3,
+        "risk_neutral": ["rendezvous"] * 8 + ["failure"] * 1 + ["error"],
+    }
     for task in sweep.tasks:
         kind = task.params["planner.kind"]
         outcome = outcomes[kind][task.seed]
-        summary = {"outcome": outcome, "decision": "proceed", "scenario": "paper_high_risk",
-                   "planner_kind": kind, "reason": "made by hand",
-                   "decision_time_s": 20.0 + task.seed, "rho_at_decision_J": 10.0 * task.seed,
-                   "energy_left_J": 1000.0 + 100 * task.seed,
-                   "min_energy_J": -50.0 if outcome == "failure" else 1000.0 + 100 * task.seed,
-                   "made_up_key": [1, 2]}
+        summary = {
+            "outcome": outcome,
+            "decision": "proceed",
+            "scenario": "paper_high_risk",
+            "planner_kind": kind,
+            "reason": "made by hand",
+            "decision_time_s": 20.0 + task.seed,
+            "rho_at_decision_J": 10.0 * task.seed,
+            "energy_left_J": 1000.0 + 100 * task.seed,
+            "min_energy_J": -50.0 if outcome == "failure" else 1000.0 + 100 * task.seed,
+            "made_up_key": [1, 2],
+        }
         if outcome == "error":
             summary = {"outcome": "error", "reason": "no"}
         row = make_row(task, summary, "no" if outcome == "error" else None, None, 0.1)
@@ -364,7 +419,8 @@ def test_report_on_a_hand_made_dataset(tmp_path, capsys):
     assert c["success_diff"] == pytest.approx(0.7 - 8 / 9)
     d, lo, hi = newcombe_interval(0, 10, 1, 9)
     assert (c["failure_diff"], c["failure_diff_lo"], c["failure_diff_hi"]) == pytest.approx(
-        (d, lo, hi))
+        (d, lo, hi)
+    )
     # same-seed pairs 0-8 (seed 9 erred): seed 7 delivered by risk_neutral only, seed 8 failed
     assert c["pairs"] == 9
     assert c["only_reference_succeeds"] == 0 and c["only_alternative_succeeds"] == 1
@@ -374,8 +430,13 @@ def test_report_on_a_hand_made_dataset(tmp_path, capsys):
     assert "1/9 11% [2–43]" in report.text
     assert "24.5 (22.2–26.8)" in report.text  # decision time: median (quartiles)
     assert "risk_neutral" in report.text and "Δ success" in report.text
-    for name in ("report.txt", "groups.csv", "comparison.csv", "rates_by_planner_kind.png",
-                 "rho_at_decision.png"):
+    for name in (
+        "report.txt",
+        "groups.csv",
+        "comparison.csv",
+        "rates_by_planner_kind.png",
+        "rho_at_decision.png",
+    ):
         assert (out / "report" / name).stat().st_size > 0
     assert json.loads(read_rows(out)["extra_json"].dropna().iloc[0]) == {"made_up_key": [1, 2]}
 

@@ -20,8 +20,10 @@ import pytest
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 ROOT = GOLDEN.parents[1]
-_NAME = re.compile(r"(?P<scenario>\w+?)-(?P<kind>risk_aware|risk_neutral|robust|prior_only|pursuit)"
-                   r"-seed(?P<seed>\d+)\.json")
+_NAME = re.compile(
+    r"(?P<scenario>\w+?)-(?P<kind>risk_aware|risk_neutral|robust|prior_only|pursuit)"
+    r"-seed(?P<seed>\d+)\.json"
+)
 CASES = sorted(p.name for p in GOLDEN.glob("*-seed*.json"))
 
 
@@ -33,21 +35,25 @@ def _version_mismatch() -> str | None:
 
 
 def _run(case: str) -> str:
+    from rdv_sumo.mission.build import run_scenario
+    from rdv_sumo.mission.scenario import load_scenario
     from rdv_sumo.outputs import summary_json
-    from rdv_sumo.scenario import load_scenario
-    from rdv_sumo.scenario import run_scenario
 
     m = _NAME.fullmatch(case)
     assert m, f"golden file {case} is not named SCENARIO-KIND-seedN.json"
-    sc = load_scenario(ROOT / "scenarios" / f"{m['scenario']}.toml",
-                       {"planner.kind": m["kind"]})
+    sc = load_scenario(ROOT / "scenarios" / f"{m['scenario']}.toml", {"planner.kind": m["kind"]})
     return summary_json(run_scenario(sc, int(m["seed"])).summary)
 
 
 def test_the_golden_set_is_complete():
     assert len(CASES) == 21  # paper 2×5, Berlin 3, and 4 more planners × 2 scenarios at seed 0
     assert {_NAME.fullmatch(c)["kind"] for c in CASES} == {
-        "risk_aware", "risk_neutral", "robust", "prior_only", "pursuit"}
+        "risk_aware",
+        "risk_neutral",
+        "robust",
+        "prior_only",
+        "pursuit",
+    }
 
 
 @pytest.mark.sumo

@@ -19,24 +19,44 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rdv_sumo import cli, history
-from rdv_sumo.history_io import History, HistoryFileError, read_history, write_history
-from rdv_sumo.history_profile import (TimeBin, bin_for, build_profile, fit_prior,
-                                      prior_from_fits, probe_fits, tabulated, time_bins)
-from rdv_sumo.history_sumo import plan_runs, run_seeds
-from rdv_sumo.profile import TabulatedProfile
-from rdv_sumo.regression import PolynomialBasis
-from rdv_sumo.scenario import (ScenarioError, apply_overrides, load_scenario, make_world,
-                               run_scenario)
+from rdv_sumo.cli import main as cli
+from rdv_sumo.core.profile import TabulatedProfile
+from rdv_sumo.core.regression import PolynomialBasis
+from rdv_sumo.history.fit import (
+    TimeBin,
+    bin_for,
+    build_profile,
+    fit_prior,
+    prior_from_fits,
+    probe_fits,
+    tabulated,
+    time_bins,
+)
+from rdv_sumo.history.probes import plan_runs, run_seeds
+from rdv_sumo.history.store import (
+    History,
+    HistoryFileError,
+    read_history,
+    write_history,
+)
+from rdv_sumo.mission import profiles
+from rdv_sumo.mission.build import make_world, run_scenario
+from rdv_sumo.mission.profiles import prior_for_mission, profile_for_mission
+from rdv_sumo.mission.scenario import ScenarioError, apply_overrides, load_scenario
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 LIMIT_MPS = 13.89  # the corridor's one speed limit
 CORRIDOR = {
-    "name": "corridor", "sumo.network": "corridor", "sumo.warmup_s": 200.0,
-    "sumo.target.origin_edge": "A0B0", "sumo.target.destination_edge": "D0E0",
-    "sumo.drivers.sigma_min": 0.0, "sumo.drivers.sigma_max": 0.0,
+    "name": "corridor",
+    "sumo.network": "corridor",
+    "sumo.warmup_s": 200.0,
+    "sumo.target.origin_edge": "A0B0",
+    "sumo.target.destination_edge": "D0E0",
+    "sumo.drivers.sigma_min": 0.0,
+    "sumo.drivers.sigma_max": 0.0,
     "sumo.demand.periods": [],
-    "uas.start_m": [600.0, 150.0], "uas.landing_m": [600.0, 150.0],
+    "uas.start_m": [600.0, 150.0],
+    "uas.landing_m": [600.0, 150.0],
     "uas.abort_m": [600.0, 150.0],
     "history": {"kind": "file", "file": "corridor.parquet"},
 }
@@ -79,8 +99,10 @@ def write_scenario(path: pathlib.Path, **changes) -> pathlib.Path:
 
 
 def make(scenario: pathlib.Path, out: pathlib.Path, runs: int, *extra: str) -> History:
-    assert cli.main(["history", str(scenario), "--runs", str(runs), "--out", str(out),
-                     *SMALL, *extra]) == 0
+    assert (
+        cli.main(["history", str(scenario), "--runs", str(runs), "--out", str(out), *SMALL, *extra])
+        == 0
+    )
     return read_history(out)
 
 
@@ -90,16 +112,20 @@ def free(tmp_path_factory: pytest.TempPathFactory) -> dict:
     d = tmp_path_factory.mktemp("free")
     scenario = write_scenario(d / "free.toml")
     out = d / "free.parquet"
-    return {"scenario": scenario, "out": out,
-            "history": make(scenario, out, 8, "--workers", "1")}
+    return {"scenario": scenario, "out": out, "history": make(scenario, out, 8, "--workers", "1")}
 
 
 @pytest.fixture(scope="module")
 def busy(tmp_path_factory: pytest.TempPathFactory) -> History:
     """The same drivers among 1800 veh/h of background traffic, on two worker processes."""
     d = tmp_path_factory.mktemp("busy")
-    return make(write_scenario(d / "busy.toml", sumo__demand__periods=BUSY_PERIODS),
-                d / "busy.parquet", 6, "--workers", "2")
+    return make(
+        write_scenario(d / "busy.toml", sumo__demand__periods=BUSY_PERIODS),
+        d / "busy.parquet",
+        6,
+        "--workers",
+        "2",
+    )
 
 
 def cruise(h: History, t_from: float = 15.0, t_to: float | None = None) -> pd.DataFrame:
@@ -115,6 +141,7 @@ def probe_factors(h: History) -> np.ndarray:
 
 
 # --- what the profile measures (SUMO) --------------------------------------------------------
+
 
 @pytest.mark.sumo
 def test_free_flow_speed_is_limit_times_speed_factor(free: dict) -> None:
@@ -148,12 +175,15 @@ def test_traffic_lowers_the_mean_and_widens_the_spread(free: dict, busy: History
     mean_b = b["mean_mps"].mean() / probe_factors(busy).mean()
     assert mean_b < 0.97 * mean_a
     assert b["std_mps"].mean() > 1.3 * a["std_mps"].mean()
-    travel = {name: h.traces.groupby(["run", "probe"])["t_s"].last().mean()
-              for name, h in (("quiet", quiet), ("busy", busy))}
+    travel = {
+        name: h.traces.groupby(["run", "probe"])["t_s"].last().mean()
+        for name, h in (("quiet", quiet), ("busy", busy))
+    }
     assert travel["busy"] > travel["quiet"]
 
 
 # --- determinism -----------------------------------------------------------------------------
+
 
 @pytest.mark.sumo
 def test_same_seed_same_file_whatever_the_workers(free: dict, tmp_path: pathlib.Path) -> None:
@@ -180,9 +210,11 @@ def test_run_seeds_and_departures_follow_the_seed() -> None:
 
 # --- the mission's side ----------------------------------------------------------------------
 
+
 @pytest.mark.sumo
-def test_missing_profile_says_how_to_make_it(tmp_path: pathlib.Path,
-                                             capsys: pytest.CaptureFixture[str]) -> None:
+def test_missing_profile_says_how_to_make_it(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     scenario = write_scenario(tmp_path / "corridor.toml")
     run_args = ["run", str(scenario), "--out", str(tmp_path / "run"), "--no-figures"]
     assert cli.main(run_args) == 2
@@ -198,14 +230,18 @@ def test_missing_profile_says_how_to_make_it(tmp_path: pathlib.Path,
 
 
 @pytest.mark.sumo
-def test_make_if_missing_makes_the_profile(tmp_path: pathlib.Path,
-                                           monkeypatch: pytest.MonkeyPatch,
-                                           capsys: pytest.CaptureFixture[str]) -> None:
-    monkeypatch.setattr(history, "DEFAULT_RUNS", 2)
-    scenario = load_scenario(write_scenario(tmp_path / "auto.toml", history={
-        "kind": "file", "file": "profiles/auto.parquet", "make_if_missing": True}))
+def test_make_if_missing_makes_the_profile(
+    tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(profiles, "DEFAULT_RUNS", 2)
+    scenario = load_scenario(
+        write_scenario(
+            tmp_path / "auto.toml",
+            history={"kind": "file", "file": "profiles/auto.parquet", "make_if_missing": True},
+        )
+    )
     world = make_world(scenario, seed=0)
-    profile = history.profile_for_mission(scenario, world)
+    profile = profile_for_mission(scenario, world)
     made = read_history(tmp_path / "profiles" / "auto.parquet")
     assert isinstance(profile, TabulatedProfile) and made.meta["runs"] == 2
     assert np.array_equal(profile.mean_mps, made.tabulated(0).mean_mps)
@@ -214,31 +250,54 @@ def test_make_if_missing_makes_the_profile(tmp_path: pathlib.Path,
 
 
 @pytest.mark.sumo
-def test_profile_for_another_route_or_network_is_refused(free: dict,
-                                                         tmp_path: pathlib.Path) -> None:
+def test_profile_for_another_route_or_network_is_refused(
+    free: dict, tmp_path: pathlib.Path
+) -> None:
     file = str(free["out"])
-    shorter = load_scenario(write_scenario(tmp_path / "short.toml", history={
-        "kind": "file", "file": file}, sumo__target__destination_edge="C0D0"))
+    shorter = load_scenario(
+        write_scenario(
+            tmp_path / "short.toml",
+            history={"kind": "file", "file": file},
+            sumo__target__destination_edge="C0D0",
+        )
+    )
     result = run_scenario(shorter, seed=0)
     assert result.summary["outcome"] == "error"
-    assert re.search(r"made for another route \(4 edges, A0B0 → D0E0\) than this scenario's "
-                     r"\(3 edges, A0B0 → C0D0\); make one for this scenario with `rdv-sumo "
-                     r"history .*short\.toml`$", result.summary["reason"])
-    grid = load_scenario(write_scenario(tmp_path / "grid.toml", history={
-        "kind": "file", "file": file}, sumo__network="grid", sumo__target__origin_edge="A1B1",
-        sumo__target__destination_edge="C2C3"))
-    with pytest.raises(ScenarioError, match=r"made on network 'corridor' \(corridor-.*\.net\.xml"
-                                            r"\), but this scenario drives on 'grid'"):
-        history.profile_for_mission(grid, make_world(grid, seed=0))
+    assert re.search(
+        r"made for another route \(4 edges, A0B0 → D0E0\) than this scenario's "
+        r"\(3 edges, A0B0 → C0D0\); make one for this scenario with `rdv-sumo "
+        r"history .*short\.toml`$",
+        result.summary["reason"],
+    )
+    grid = load_scenario(
+        write_scenario(
+            tmp_path / "grid.toml",
+            history={"kind": "file", "file": file},
+            sumo__network="grid",
+            sumo__target__origin_edge="A1B1",
+            sumo__target__destination_edge="C2C3",
+        )
+    )
+    with pytest.raises(
+        ScenarioError,
+        match=r"made on network 'corridor' \(corridor-.*\.net\.xml"
+        r"\), but this scenario drives on 'grid'",
+    ):
+        profile_for_mission(grid, make_world(grid, seed=0))
 
 
 @pytest.mark.sumo
 def test_mission_prior_from_the_history(free: dict, tmp_path: pathlib.Path) -> None:
-    scenario = load_scenario(write_scenario(tmp_path / "prior.toml", history={
-        "kind": "file", "file": str(free["out"])}, regression__prior_source="history"))
+    scenario = load_scenario(
+        write_scenario(
+            tmp_path / "prior.toml",
+            history={"kind": "file", "file": str(free["out"])},
+            regression__prior_source="history",
+        )
+    )
     world = make_world(scenario, seed=0)
     h = free["history"]
-    stored = history.prior_for_mission(scenario, world, PolynomialBasis(1))
+    stored = prior_for_mission(scenario, world, PolynomialBasis(1))
     assert np.array_equal(stored.mean, h.meta["bins"][0]["prior_mean"])
     # Free flow: at the cruise speed h of the mean profile the prior's speed wᵀφ(h) is h on
     # average, and spreads as the drivers' speed factors do.
@@ -246,10 +305,11 @@ def test_mission_prior_from_the_history(free: dict, tmp_path: pathlib.Path) -> N
     h_cruise = cruise(h)["mean_mps"].mean()
     phi = PolynomialBasis(1).phi(h_cruise)[0]
     assert phi @ stored.mean == pytest.approx(h_cruise, rel=0.01)
-    assert math.sqrt(phi @ stored.cov @ phi) == pytest.approx(LIMIT_MPS * factors.std(ddof=1),
-                                                              rel=0.1)
+    assert math.sqrt(phi @ stored.cov @ phi) == pytest.approx(
+        LIMIT_MPS * factors.std(ddof=1), rel=0.1
+    )
     # Another basis: fitted again from the stored traces.
-    quadratic = history.prior_for_mission(scenario, world, PolynomialBasis(2))
+    quadratic = prior_for_mission(scenario, world, PolynomialBasis(2))
     assert quadratic.mean.shape == (3,) and quadratic.cov.shape == (3, 3)
     assert np.all(np.linalg.eigvalsh(quadratic.cov) > 0)
     # And the whole mission flies with it.
@@ -262,35 +322,55 @@ def test_time_of_day_bins_and_the_missions_bin(tmp_path: pathlib.Path) -> None:
     path = write_scenario(tmp_path / "day.toml", sumo__demand__periods=periods)
     h = make(path, tmp_path / "corridor.parquet", 2, "--probes", "2", "--workers", "1")
     assert [(b.begin_s, b.end_s, b.vehicles_per_hour) for b in h.bins] == [
-        (0.0, 300.0, 200.0), (300.0, 1500.0, 1800.0)]
+        (0.0, 300.0, 200.0),
+        (300.0, 1500.0, 1800.0),
+    ]
     assert h.meta["run_bins"] == [0, 1] and [b["probes"] for b in h.meta["bins"]] == [2, 2]
     assert 200.0 <= h.meta["run_depart_s"][0][0] <= 300.0
     assert 300.0 <= h.meta["run_depart_s"][1][0] <= 1500.0
     for warmup, expected in ((200.0, 0), (400.0, 1)):
         scenario = load_scenario(path, overrides={"sumo.warmup_s": warmup})
-        profile = history.profile_for_mission(scenario, make_world(scenario, seed=0))
+        profile = profile_for_mission(scenario, make_world(scenario, seed=0))
         assert np.array_equal(profile.mean_mps, h.tabulated(expected).mean_mps)
 
 
 # --- profile building by hand (no SUMO) ------------------------------------------------------
 
-def synthetic_traces(speeds: dict[tuple[int, int], np.ndarray], bin_of_run=lambda r: 0,
-                     dt: float = 1.0) -> pd.DataFrame:
+
+def synthetic_traces(
+    speeds: dict[tuple[int, int], np.ndarray], bin_of_run=lambda r: 0, dt: float = 1.0
+) -> pd.DataFrame:
     """Traces with θ̇ as given (one array per (run, probe)), θ integrated from 0."""
     frames = []
     for (run, probe), v in speeds.items():
         t = dt * np.arange(1, len(v) + 1)
-        frames.append(pd.DataFrame({
-            "run": run, "probe": probe, "bin": bin_of_run(run), "depart_s": 100.0 * run,
-            "speed_factor": 1.0, "event": "arrived", "t_s": t,
-            "theta_m": np.concatenate([[0.0], np.cumsum(v[1:] * dt)]), "theta_dot_mps": v}))
-    return pd.concat(frames, ignore_index=True).astype({"run": "int32", "probe": "int32",
-                                                        "bin": "int32"})
+        frames.append(
+            pd.DataFrame(
+                {
+                    "run": run,
+                    "probe": probe,
+                    "bin": bin_of_run(run),
+                    "depart_s": 100.0 * run,
+                    "speed_factor": 1.0,
+                    "event": "arrived",
+                    "t_s": t,
+                    "theta_m": np.concatenate([[0.0], np.cumsum(v[1:] * dt)]),
+                    "theta_dot_mps": v,
+                }
+            )
+        )
+    return pd.concat(frames, ignore_index=True).astype(
+        {"run": "int32", "probe": "int32", "bin": "int32"}
+    )
 
 
 def test_profile_in_time_and_space_by_hand() -> None:
-    speeds = {(0, 0): np.full(10, 10.0), (0, 1): np.full(8, 12.0), (1, 0): np.full(4, 14.0),
-              (1, 1): np.full(9, 11.0)}
+    speeds = {
+        (0, 0): np.full(10, 10.0),
+        (0, 1): np.full(8, 12.0),
+        (1, 0): np.full(4, 14.0),
+        (1, 1): np.full(9, 11.0),
+    }
     profile = build_profile(synthetic_traces(speeds), min_fraction=0.5, theta_step_m=5.0)
     time_rows = profile[profile["kind"] == "time"]
     # t = 1…4: all four probes; 5…8: three; 9: two (= half, kept); 10: one (dropped).
@@ -302,7 +382,8 @@ def test_profile_in_time_and_space_by_hand() -> None:
     assert time_rows["theta_m"].iloc[1] == pytest.approx(np.mean([10, 12, 14, 11]))
     tab = tabulated(profile, 0)
     assert tab.mean(2.5) == pytest.approx(11.75) and tab.std(9.0) == pytest.approx(
-        np.std([10, 11], ddof=1))
+        np.std([10, 11], ddof=1)
+    )
     space = profile[profile["kind"] == "theta"]
     # Constant speeds: the speed across every cell is the probe's; it reaches θ at θ / v + 1.
     at_35 = space[space["theta_m"] == 35.0].iloc[0]  # the cell 35…40 m: all four cross it
@@ -321,8 +402,9 @@ def test_space_profile_counts_the_time_a_car_stood() -> None:
     # 6 s and reaches 20 m at 6.5 s: 5 m in 3.5 s.
     assert space.index.tolist() == [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
     assert space["t_s"].tolist() == pytest.approx([1.0, 2.0, 2.5, 3.0, 6.5, 7.0, 7.5])
-    assert space["mean_mps"].tolist() == pytest.approx([5.0, 10.0, 10.0, 5.0 / 3.5, 10.0,
-                                                        10.0, 10.0])
+    assert space["mean_mps"].tolist() == pytest.approx(
+        [5.0, 10.0, 10.0, 5.0 / 3.5, 10.0, 10.0, 10.0]
+    )
     assert np.all(space["std_mps"] == 0.0) and np.all(space["count"] == 2)
 
 
@@ -348,10 +430,18 @@ def test_prior_is_mean_and_covariance_of_per_probe_fits() -> None:
     profile = build_profile(noisy, min_fraction=1.0)
     h = tabulated(profile, 0).mean(np.arange(1.0, 61.0))
     x = np.column_stack([np.ones_like(h), h, h**2])
-    fits = np.array([np.linalg.solve(x.T @ x, x.T @ noisy.loc[noisy["probe"].eq(i % 2)
-                                                                 & noisy["run"].eq(i // 2),
-                                                                 "theta_dot_mps"].to_numpy())
-                     for i in range(5)])
+    fits = np.array(
+        [
+            np.linalg.solve(
+                x.T @ x,
+                x.T
+                @ noisy.loc[
+                    noisy["probe"].eq(i % 2) & noisy["run"].eq(i // 2), "theta_dot_mps"
+                ].to_numpy(),
+            )
+            for i in range(5)
+        ]
+    )
     prior = fit_prior(noisy, profile, PolynomialBasis(2), 0)
     assert np.allclose(prior.mean, fits.mean(axis=0), rtol=1e-6)
     assert np.allclose(prior.cov, np.cov(fits, rowvar=False), rtol=1e-5)
@@ -362,7 +452,8 @@ def test_prior_is_mean_and_covariance_of_per_probe_fits() -> None:
 def test_time_of_day_bins() -> None:
     assert time_bins(()) == (TimeBin(0.0, math.inf, 0.0),)
     assert time_bins(((600.0, 1200.0, 500.0), (0.0, 600.0, 500.0))) == (
-        TimeBin(0.0, 1200.0, 500.0),)  # the same rate all day: one bin
+        TimeBin(0.0, 1200.0, 500.0),
+    )  # the same rate all day: one bin
     bins = time_bins(((600.0, 1200.0, 900.0), (0.0, 600.0, 300.0)), scale=2.0)
     assert bins == (TimeBin(0.0, 600.0, 600.0), TimeBin(600.0, 1200.0, 1800.0))
     assert [bin_for(bins, t) for t in (0.0, 599.0, 600.0, 1500.0)] == [0, 0, 1, 1]
@@ -379,16 +470,30 @@ def test_time_of_day_bins() -> None:
 
 
 def test_history_file_round_trip(tmp_path: pathlib.Path) -> None:
-    traces = synthetic_traces({(0, 0): np.linspace(0, 10, 20), (0, 1): np.linspace(0, 12, 20),
-                               (1, 0): np.linspace(0, 9, 15)}, bin_of_run=lambda r: r % 2)
+    traces = synthetic_traces(
+        {
+            (0, 0): np.linspace(0, 10, 20),
+            (0, 1): np.linspace(0, 12, 20),
+            (1, 0): np.linspace(0, 9, 15),
+        },
+        bin_of_run=lambda r: r % 2,
+    )
     traces.loc[traces["run"] == 1, "event"] = "teleported"
     profile = build_profile(traces, min_fraction=1.0)
-    meta = {"format": "rdv_sumo.history/1", "scenario": "x", "network": "n",
-            "route_length_m": 100.0, "runs": 2, "sumo_version": "1.28.0",
-            "bins": [TimeBin(0.0, 60.0, 1.0).to_json() | {"prior_mean": [0.0, 1.0],
-                                                          "prior_cov": [[1, 0], [0, 1]]},
-                     TimeBin(60.0, math.inf, 2.0).to_json() | {"prior_mean": [0.0, 1.0],
-                                                               "prior_cov": [[1, 0], [0, 1]]}]}
+    meta = {
+        "format": "rdv_sumo.history/1",
+        "scenario": "x",
+        "network": "n",
+        "route_length_m": 100.0,
+        "runs": 2,
+        "sumo_version": "1.28.0",
+        "bins": [
+            TimeBin(0.0, 60.0, 1.0).to_json()
+            | {"prior_mean": [0.0, 1.0], "prior_cov": [[1, 0], [0, 1]]},
+            TimeBin(60.0, math.inf, 2.0).to_json()
+            | {"prior_mean": [0.0, 1.0], "prior_cov": [[1, 0], [0, 1]]},
+        ],
+    }
     path = tmp_path / "h.parquet"
     write_history(path, History(profile, traces, meta))
     back = read_history(path)

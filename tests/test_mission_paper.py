@@ -12,20 +12,46 @@ import pandas as pd
 import pytest
 
 from rdv_sumo import outputs
-from rdv_sumo.cli import main
-from rdv_sumo.mission import _closest_approach
-from rdv_sumo.scenario import load_scenario, run_scenario
+from rdv_sumo.cli.main import main
+from rdv_sumo.mission.build import run_scenario
+from rdv_sumo.mission.loop import _closest_approach
+from rdv_sumo.mission.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 LOW = ROOT / "scenarios" / "paper_low_risk.toml"
 HIGH = ROOT / "scenarios" / "paper_high_risk.toml"
 SEEDS = range(5)
 
-LOG_COLUMNS = ["time_s", "uas_x_m", "energy_J", "car_theta_true_m", "car_theta_meas_m",
-               "pred_theta_mean_m", "pred_theta_var_m2", "t1_s", "t2_s", "t3_s", "t4_s",
-               "E1_J", "E2_J", "E3_J", "E4_J", "rho_J", "solver_status", "solve_time_ms"]
-SUMMARY_KEYS = ["outcome", "decision", "decision_time_s", "rho_at_decision_J", "energy_left_J",
-                "min_energy_J", "seed", "scenario"]
+LOG_COLUMNS = [
+    "time_s",
+    "uas_x_m",
+    "energy_J",
+    "car_theta_true_m",
+    "car_theta_meas_m",
+    "pred_theta_mean_m",
+    "pred_theta_var_m2",
+    "t1_s",
+    "t2_s",
+    "t3_s",
+    "t4_s",
+    "E1_J",
+    "E2_J",
+    "E3_J",
+    "E4_J",
+    "rho_J",
+    "solver_status",
+    "solve_time_ms",
+]
+SUMMARY_KEYS = [
+    "outcome",
+    "decision",
+    "decision_time_s",
+    "rho_at_decision_J",
+    "energy_left_J",
+    "min_energy_J",
+    "seed",
+    "scenario",
+]
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +132,7 @@ def test_log_is_one_row_per_step(missions, name):
 
 
 def test_decision_matches_the_log(missions):
-    for (name, seed), res in missions.items():
+    for (_name, _seed), res in missions.items():
         log = pd.DataFrame(res.log)
         s = res.summary
         row = log[log["time_s"] == s["decision_time_s"]].iloc[0]
@@ -133,8 +159,9 @@ def test_different_seeds_differ(missions, name):
 
 
 def test_summary_json_is_canonical():
-    text = outputs.summary_json({"b": float("nan"), "a": np.float64(1.5), "c": np.int64(3),
-                                 "d": None})
+    text = outputs.summary_json(
+        {"b": float("nan"), "a": np.float64(1.5), "c": np.int64(3), "d": None}
+    )
     assert json.loads(text) == {"a": 1.5, "b": None, "c": 3, "d": None}
     assert text.index('"a"') < text.index('"b"') < text.index('"c"')
     assert text.endswith("\n")
@@ -142,12 +169,14 @@ def test_summary_json_is_canonical():
 
 def test_closest_approach():
     # a passes b head-on: they meet in the middle of the step
-    d = _closest_approach(np.array([0.0, 0.0]), np.array([10.0, 0.0]),
-                          np.array([10.0, 1.0]), np.array([0.0, 1.0]))
+    d = _closest_approach(
+        np.array([0.0, 0.0]), np.array([10.0, 0.0]), np.array([10.0, 1.0]), np.array([0.0, 1.0])
+    )
     assert d == pytest.approx(1.0)
     # no relative motion
-    assert _closest_approach(np.zeros(2), np.ones(2), np.array([3.0, 4.0]),
-                             np.array([4.0, 5.0])) == pytest.approx(5.0)
+    assert _closest_approach(
+        np.zeros(2), np.ones(2), np.array([3.0, 4.0]), np.array([4.0, 5.0])
+    ) == pytest.approx(5.0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -210,8 +239,9 @@ def test_output_files_have_ordinary_permissions(cli_run, tmp_path):
 
 
 def _leftovers(directory: Path) -> list[str]:
-    return sorted(p.name for p in directory.iterdir() if p.name.endswith(".tmp")
-                  or p.name.startswith("."))
+    return sorted(
+        p.name for p in directory.iterdir() if p.name.endswith(".tmp") or p.name.startswith(".")
+    )
 
 
 @pytest.mark.parametrize("exc", [OSError("disk full"), KeyboardInterrupt()])

@@ -13,9 +13,9 @@ import pytest
 import sumo
 import sumolib
 
-from rdv_sumo import networks
-from rdv_sumo.networks import list_networks, resolve_network
 from rdv_sumo.worlds.base import WorldError
+from rdv_sumo.worlds.sumo import networks
+from rdv_sumo.worlds.sumo.networks import list_networks, resolve_network
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 
@@ -23,22 +23,25 @@ REPO = pathlib.Path(__file__).resolve().parent.parent
 @pytest.fixture
 def cache(tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch) -> pathlib.Path:
     """An empty network cache for one test."""
-    path = tmp_path / "cache"
-    monkeypatch.setenv("RDV_SUMO_CACHE", str(path))
-    return path
+    monkeypatch.setenv("RDV_SUMO_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache" / "networks"  # each kind of cached file has its own folder
 
 
 def test_registry_lists_the_networks() -> None:
     assert {"berlin_adlershof", "braunschweig", "ingolstadt", "grid", "spider"} <= set(
-        list_networks())
+        list_networks()
+    )
     assert list_networks() == sorted(list_networks())
 
 
-@pytest.mark.parametrize("name, relative", [
-    ("berlin_adlershof", "tools/game/DRT/osm.net.xml"),
-    ("braunschweig", "tools/game/bs3d/bs.net.xml"),
-    ("ingolstadt", "tools/game/fkk_in/ingolstadt.net.xml.gz"),
-])
+@pytest.mark.parametrize(
+    "name, relative",
+    [
+        ("berlin_adlershof", "tools/game/DRT/osm.net.xml"),
+        ("braunschweig", "tools/game/bs3d/bs.net.xml"),
+        ("ingolstadt", "tools/game/fkk_in/ingolstadt.net.xml.gz"),
+    ],
+)
 def test_shipped_networks_resolve_inside_the_sumo_package(name: str, relative: str) -> None:
     path = resolve_network(name)
     assert path == pathlib.Path(sumo.SUMO_HOME) / relative  # used in place, not copied
@@ -59,8 +62,9 @@ def test_missing_file_names_the_path(tmp_path: pathlib.Path) -> None:
         resolve_network(str(missing))
 
 
-def test_shipped_network_missing_from_the_install(monkeypatch: pytest.MonkeyPatch,
-                                                  tmp_path: pathlib.Path) -> None:
+def test_shipped_network_missing_from_the_install(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: pathlib.Path
+) -> None:
     monkeypatch.setattr(networks, "sumo_home", lambda: tmp_path)
     with pytest.raises(WorldError, match=r"osm\.net\.xml.*missing; reinstall"):
         resolve_network("berlin_adlershof")
@@ -83,8 +87,9 @@ def test_default_cache_directory(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 @pytest.mark.sumo
-def test_generated_network_is_built_once(cache: pathlib.Path,
-                                         monkeypatch: pytest.MonkeyPatch) -> None:
+def test_generated_network_is_built_once(
+    cache: pathlib.Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     path = resolve_network("grid")
     assert path.parent == cache and path.name.startswith("grid-") and path.is_file()
     net = sumolib.net.readNet(str(path))
@@ -103,10 +108,18 @@ def test_generated_network_is_built_once(cache: pathlib.Path,
 
 @pytest.mark.sumo
 def test_concurrent_processes_share_the_cache(cache: pathlib.Path) -> None:
-    code = "from rdv_sumo.networks import resolve_network; print(resolve_network('spider'))"
-    procs = [subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, env=dict(os.environ))
-             for _ in range(3)]
+    code = "from rdv_sumo.worlds.sumo.networks import resolve_network; print(resolve_network('spider'))"
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=dict(os.environ),
+        )
+        for _ in range(3)
+    ]
     outputs = [p.communicate(timeout=120) for p in procs]
     assert all(p.returncode == 0 for p in procs), outputs
     paths = {out.strip() for out, _ in outputs}
@@ -117,10 +130,12 @@ def test_concurrent_processes_share_the_cache(cache: pathlib.Path) -> None:
 
 
 @pytest.mark.sumo
-def test_netgenerate_failure_is_a_clear_error(cache: pathlib.Path,
-                                              monkeypatch: pytest.MonkeyPatch) -> None:
-    broken = networks.NetworkEntry(name="broken", kind="netgenerate",
-                                   options=("--grid", "--grid.number", "-3"))
+def test_netgenerate_failure_is_a_clear_error(
+    cache: pathlib.Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    broken = networks.NetworkEntry(
+        name="broken", kind="netgenerate", options=("--grid", "--grid.number", "-3")
+    )
     monkeypatch.setitem(networks._registry(), "broken", broken)
     with pytest.raises(WorldError, match="netgenerate for network 'broken' failed"):
         resolve_network("broken")

@@ -8,10 +8,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from rdv_sumo.energy import power_W, segment_energy_J, straight_leg_energy_J
-from rdv_sumo.mission import home_speed_mps
-from rdv_sumo.path import LinePath, PolylinePath
-from rdv_sumo.uas import UAS, UASConfig
+from rdv_sumo.core.energy import fastest_speed_within_mps as home_speed_mps
+from rdv_sumo.core.energy import power_W, segment_energy_J, straight_leg_energy_J
+from rdv_sumo.core.path import LinePath, PolylinePath
+from rdv_sumo.core.uas import UAS, UASConfig
 
 
 def _ca_position(path, thetas):
@@ -35,8 +35,9 @@ def test_line_path_paper_road():
     np.testing.assert_allclose(road.tangent(10.0), [h, h], rtol=1e-15)
     np.testing.assert_allclose(road.tangent(np.array([1.0, 5.0, 9.0])), [[h, h]] * 3, rtol=1e-15)
     assert road.length_m == 1000.0
-    np.testing.assert_array_equal(_ca_position(road, [0.0, 17.5, 999.0]),
-                                  [[0.0, 0.0], [17.5, 17.5], [999.0, 999.0]])
+    np.testing.assert_array_equal(
+        _ca_position(road, [0.0, 17.5, 999.0]), [[0.0, 0.0], [17.5, 17.5], [999.0, 999.0]]
+    )
 
 
 def test_line_path_general_origin_and_direction():
@@ -76,8 +77,11 @@ def test_polyline_positions_and_tangents_by_hand():
     got = p.position(np.array(list(cases)))
     np.testing.assert_allclose(got, np.array(list(cases.values())), atol=1e-12)
     tangents = p.tangent(np.array([10.0, 99.9, 100.0, 149.0, 150.0, 240.0, 300.0, -5.0]))
-    np.testing.assert_allclose(tangents, [[1, 0], [1, 0], [0, 1], [0, 1], [-0.6, 0.8], [-0.6, 0.8],
-                                          [-0.6, 0.8], [1, 0]], atol=1e-15)
+    np.testing.assert_allclose(
+        tangents,
+        [[1, 0], [1, 0], [0, 1], [0, 1], [-0.6, 0.8], [-0.6, 0.8], [-0.6, 0.8], [1, 0]],
+        atol=1e-15,
+    )
     np.testing.assert_allclose(p.position(125.0), [100.0, 25.0])  # scalar input
 
 
@@ -117,8 +121,9 @@ def test_polyline_project():
 
 
 # A route with a right angle, a sharp (~127°) turn and a gentle one.
-ROUTE = np.array([[0.0, 0.0], [300.0, 0.0], [300.0, 200.0], [60.0, 20.0], [60.0, -200.0],
-                  [200.0, -400.0]])
+ROUTE = np.array(
+    [[0.0, 0.0], [300.0, 0.0], [300.0, 200.0], [60.0, 20.0], [60.0, -200.0], [200.0, -400.0]]
+)
 
 
 def test_polyline_spline_follows_the_polyline():
@@ -157,8 +162,9 @@ def test_energy_formulas_by_hand():
     # a straight leg of 30 m in 3 s: v = 10, E = (1·100/2 + 1)·3 = 153
     assert straight_leg_energy_J(30.0, 3.0, 1.0, 1.0) == pytest.approx(153.0)
     d = np.array([0.0, 30.0, 60.0])
-    np.testing.assert_allclose(straight_leg_energy_J(d, 3.0, 0.5, 2.0),
-                               (0.5 * (d / 3.0) ** 2 / 2 + 2.0 * 0.5) * 3.0)
+    np.testing.assert_allclose(
+        straight_leg_energy_J(d, 3.0, 0.5, 2.0), (0.5 * (d / 3.0) ** 2 / 2 + 2.0 * 0.5) * 3.0
+    )
 
 
 def test_energy_formulas_accept_casadi_symbols():
@@ -228,14 +234,19 @@ def test_uas_fly_towards_stops_on_the_target():
 
 
 def test_uas_config_validation():
-    for kwargs in [dict(max_speed_mps=0.0), dict(reserve_energy_J=-1.0),
-                   dict(reserve_energy_J=8000.0), dict(hover_coeff_W_per_kg=-0.1),
-                   dict(loaded_mass_kg=0.0), dict(unloaded_mass_kg=-1.0)]:
+    for kwargs in [
+        dict(max_speed_mps=0.0),
+        dict(reserve_energy_J=-1.0),
+        dict(reserve_energy_J=8000.0),
+        dict(hover_coeff_W_per_kg=-0.1),
+        dict(loaded_mass_kg=0.0),
+        dict(unloaded_mass_kg=-1.0),
+    ]:
         with pytest.raises(ValueError):
             UASConfig(**kwargs)
     cfg = UASConfig()
     assert cfg.segment_masses_kg == (1.0, 1.0, 0.5, 1.0)
-    assert cfg.usable_energy_J == 7900.0
+    assert UAS.at_start(cfg).energy_above_reserve_J == 7900.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -247,15 +258,18 @@ def _leg_energy(d, v, m, a):
     return m * d * (v / 2.0 + a / v)  # (m v²/2 + α m)·(d / v)
 
 
-@pytest.mark.parametrize("d, energy, m, a, vmax", [
-    (500.0, 2000.0, 1.0, 1.0, 10.0 * math.sqrt(2.0)),  # plenty: v_max
-    (500.0, 3000.0, 0.5, 1.0, 14.142135623730951),
-    (500.0, 2600.0, 1.0, 1.0, 100.0),  # the root lies below v_max
-    (300.0, 500.0, 1.0, 0.5, 50.0),
-    (1234.5, 5000.0, 0.7, 2.0, 30.0),
-    (10.0, 20.0, 1.0, 1.0, 30.0),  # short and tight: v ≈ 3.41 m/s
-    (400.0, 1000.0, 1.0, 0.0, 20.0),  # no hover cost
-])
+@pytest.mark.parametrize(
+    "d, energy, m, a, vmax",
+    [
+        (500.0, 2000.0, 1.0, 1.0, 10.0 * math.sqrt(2.0)),  # plenty: v_max
+        (500.0, 3000.0, 0.5, 1.0, 14.142135623730951),
+        (500.0, 2600.0, 1.0, 1.0, 100.0),  # the root lies below v_max
+        (300.0, 500.0, 1.0, 0.5, 50.0),
+        (1234.5, 5000.0, 0.7, 2.0, 30.0),
+        (10.0, 20.0, 1.0, 1.0, 30.0),  # short and tight: v ≈ 3.41 m/s
+        (400.0, 1000.0, 1.0, 0.0, 20.0),  # no hover cost
+    ],
+)
 def test_home_speed_fits_the_energy(d, energy, m, a, vmax):
     v = home_speed_mps(d, energy, m, a, vmax)
     assert 0.0 < v <= vmax

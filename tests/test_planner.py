@@ -7,51 +7,47 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rdv_sumo.path import LinePath
-from rdv_sumo.planner import (
+from rdv_sumo.core.planner import (
     PlanInputs,
     PlannerConfig,
     RendezvousPlanner,
     constraints_hold,
     make_solver,
 )
-from rdv_sumo.profile import LinearDecayProfile
-from rdv_sumo.regression import BayesianLinearRegression, PolynomialBasis, Posterior, make_psi, psi
-from rdv_sumo.uas import UASConfig
+from rdv_sumo.core.regression import (
+    BayesianLinearRegression,
+    psi,
+)
 
-PROFILE = LinearDecayProfile(10.0, 200.0)
-BASIS = PolynomialBasis(1)
+from conftest import PROFILE, paper_planner, paper_regression
+
 SIGMA = 3.0
 TOL = 1e-6
-
-
-def make_planner(config: PlannerConfig | None = None, uas: UASConfig | None = None):
-    uas = uas or UASConfig()
-    table = make_psi(BASIS, PROFILE, horizon_s=1000.0)
-    return RendezvousPlanner(config or PlannerConfig(), uas, LinePath(), table, BASIS.dim)
+make_planner = paper_planner
 
 
 def warm_regression(seed: int = 0) -> tuple[BayesianLinearRegression, np.random.Generator]:
     """Prior N(0, 200 I) and 30 samples of 1.1·θ̇_h(t) + N(0, 3²) at t = −30 … −1."""
-    rng = np.random.default_rng(seed)
-    blr = BayesianLinearRegression(BASIS, Posterior(np.zeros(2), 200.0 * np.eye(2), 0), SIGMA)
-    t = np.arange(-30.0, 0.0)
-    h = PROFILE.mean(t)
-    blr.update_many(h, 1.1 * h + rng.normal(0.0, SIGMA, t.size))
-    return blr, rng
+    return paper_regression(seed, 30, SIGMA)
 
 
 def first_inputs(blr: BayesianLinearRegression) -> PlanInputs:
-    return PlanInputs(uas_xy_m=(500.0, 0.0), energy_available_J=7900.0, theta0_m=0.0,
-                      car_time_s=0.0, posterior=blr.posterior)
+    return PlanInputs(
+        uas_xy_m=(500.0, 0.0),
+        energy_available_J=7900.0,
+        theta0_m=0.0,
+        car_time_s=0.0,
+        posterior=blr.posterior,
+    )
 
 
 def energy(v: np.ndarray, t: float, m: float, alpha: float = 1.0) -> float:
     return (m * float(v @ v) / 2.0 + alpha * m) * t
 
 
-def check_plan(planner: RendezvousPlanner, inputs: PlanInputs, plan, committed: bool = False,
-               tol: float = TOL) -> None:
+def check_plan(
+    planner: RendezvousPlanner, inputs: PlanInputs, plan, committed: bool = False, tol: float = TOL
+) -> None:
     """Every constraint of the OCP, recomputed from the plan's velocities and durations."""
     assert plan.ok, plan.status
     uas, cfg = planner.uas, planner.config
@@ -98,7 +94,6 @@ def check_plan(planner: RendezvousPlanner, inputs: PlanInputs, plan, committed: 
     if not committed:
         assert e[0] + e[3] <= budget + tol * max(1.0, abs(budget))
     assert plan.mission_energy_J == pytest.approx(e[:3].sum(), rel=1e-12)
-    assert plan.abort_energy_J == pytest.approx(e[0] + e[3], rel=1e-12)
     # cost: w_var·Var + t₂ + t₃ − w_t₁·t₁ (+ the small weight that makes the abort leg unique)
     w_var = 0.0 if cfg.kind == "risk_neutral" else cfg.variance_weight
     f = w_var * var + t[1] + t[2] - cfg.decision_time_weight * t[0] + cfg.abort_time_weight * t[3]
@@ -135,7 +130,8 @@ def test_problem_layout(planner):
     blr, _ = warm_regression(0)
     inputs = first_inputs(blr)
     p = planner.parameters(inputs)
-    assert p.shape == (planner.problem.n_param,)
+    assert p.shape == (planner.problem.params.size,)
+    assert planner.problem.params.unpack(p)["theta0"] == inputs.theta0_m
     assert p.size == 2 + 3 + 2 + 2 + 4 + 2 + 2 + 2 + 1  # … weights, Var[θ₀]
     lbx, ubx, lbg, ubg = planner.bounds(False)
     vmax = planner.uas.max_speed_mps
@@ -176,8 +172,14 @@ def _step(x, e, theta, t, plan, blr, rng):
 def _cold_ipopt(planner, inputs, committed=False):
     solver = make_solver(planner.problem, "ipopt")
     lbx, ubx, lbg, ubg = planner.bounds(committed)
-    sol = solver(x0=planner.initial_guess(inputs, committed), p=planner.parameters(inputs),
-                 lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    sol = solver(
+        x0=planner.initial_guess(inputs, committed),
+        p=planner.parameters(inputs),
+        lbx=lbx,
+        ubx=ubx,
+        lbg=lbg,
+        ubg=ubg,
+    )
     assert solver.stats()["success"], solver.stats()["return_status"]
     return np.array(sol["x"]).ravel(), float(sol["f"])
 
@@ -285,7 +287,8 @@ def test_risk_neutral_ignores_the_variance():
     blr, _ = warm_regression(0)
     inputs = first_inputs(blr)
     planner = make_planner(PlannerConfig(kind="risk_neutral"))
-    assert planner.parameters(inputs)[-3] == 0.0  # w_var
+    p = planner.parameters(inputs)
+    assert p[planner.problem.params["w_var"]] == 0.0
     plan = planner.solve(inputs)
     check_plan(planner, inputs, plan)
     t = plan.durations_s
@@ -310,8 +313,12 @@ def test_rendezvous_variance_includes_theta0_variance(fresh_planner):
 
 
 def test_constraints_hold_tolerance_is_relative_above_one():
-    bounds = dict(lbx=np.array([0.0, -np.inf]), ubx=np.array([1.0, np.inf]),
-                  lbg=np.array([-np.inf, 0.0]), ubg=np.array([1000.0, 0.0]))
+    bounds = dict(
+        lbx=np.array([0.0, -np.inf]),
+        ubx=np.array([1.0, np.inf]),
+        lbg=np.array([-np.inf, 0.0]),
+        ubg=np.array([1000.0, 0.0]),
+    )
     z = np.array([0.5, 3.0])
     assert constraints_hold(z, np.array([1000.0, 0.0]), bounds, 1e-6)
     assert constraints_hold(z, np.array([1000.0009, 0.0]), bounds, 1e-6)  # 1e-6·1000
@@ -323,18 +330,25 @@ def test_constraints_hold_tolerance_is_relative_above_one():
     assert not constraints_hold(z, np.array([np.nan, 0.0]), bounds, 1e-6)
 
 
-@pytest.mark.parametrize("kwargs", [
-    dict(dwell_time_s=0.0), dict(dwell_time_s=300.0), dict(decision_time_s=0.5),
-    dict(variance_weight=-1.0), dict(decision_time_weight=-0.1), dict(max_iterations=0),
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(dwell_time_s=0.0),
+        dict(dwell_time_s=300.0),
+        dict(decision_time_s=0.5),
+        dict(variance_weight=-1.0),
+        dict(decision_time_weight=-0.1),
+        dict(max_iterations=0),
+    ],
+)
 def test_planner_config_validation(kwargs):
     with pytest.raises(ValueError):
         PlannerConfig(**kwargs)
 
 
 def test_planner_config_flags():
-    assert PlannerConfig().learns and PlannerConfig().decision_rule == "risk"
-    assert not PlannerConfig(kind="prior_only").learns
-    assert PlannerConfig(kind="prior_only").decision_rule == "nominal"
-    assert PlannerConfig(kind="risk_neutral").decision_rule == "nominal"
-    assert PlannerConfig(kind="robust").decision_rule == "worst_case"
+    assert PlannerConfig().variant.learns and PlannerConfig().variant.decision_rule == "risk"
+    assert not PlannerConfig(kind="prior_only").variant.learns
+    assert PlannerConfig(kind="prior_only").variant.decision_rule == "nominal"
+    assert PlannerConfig(kind="risk_neutral").variant.decision_rule == "nominal"
+    assert PlannerConfig(kind="robust").variant.decision_rule == "worst_case"

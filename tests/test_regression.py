@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from rdv_sumo.profile import LinearDecayProfile, TabulatedProfile
-from rdv_sumo.regression import (
+from rdv_sumo.core.profile import LinearDecayProfile, TabulatedProfile
+from rdv_sumo.core.regression import (
+    Basis,
     BayesianLinearRegression,
     ClosedFormPsi,
     PolynomialBasis,
@@ -20,7 +21,6 @@ from rdv_sumo.regression import (
     QuadraturePsi,
     RandomFourierBasis,
     RegressionConfig,
-    batch_posterior,
     make_psi,
     predict_position,
     psi,
@@ -39,6 +39,23 @@ BASES_FOR_PSI = {
     "poly4": PolynomialBasis(4),
     "rff": RandomFourierBasis(features=20, lengthscale_mps=5.0, signal_std_mps=1.0, seed=0),
 }
+
+
+# The oracle: the paper's closed form, by matrix inversion (not the code under test).
+def batch_posterior(
+    basis: Basis,
+    prior: Posterior,
+    noise_std: float,
+    h: np.ndarray,
+    y: np.ndarray,
+) -> Posterior:
+    """The closed form: A = σ⁻²ΦΦᵀ + Σ_m⁻¹, Σ_w = A⁻¹, μ_w = A⁻¹(σ⁻²ΦD + Σ_m⁻¹μ₀)."""
+    phi = basis.phi(h)  # rows are φ(h_i)ᵀ, i.e. Φ(H)ᵀ
+    prior_prec = np.linalg.inv(prior.cov)
+    a = phi.T @ phi / noise_std**2 + prior_prec
+    cov = np.linalg.inv(a)
+    mean = cov @ (phi.T @ np.asarray(y, dtype=float) / noise_std**2 + prior_prec @ prior.mean)
+    return Posterior(mean, cov, prior.samples + len(np.atleast_1d(y)))
 
 
 def _random_problem(basis, rng, n=None):
@@ -154,7 +171,7 @@ def test_predict_speed_is_phi_mean_and_quadratic_form():
     blr.update_many(np.array([2.0, 5.0, 9.0]), np.array([3.0, 6.0, 8.0]))
     post = blr.posterior
     h = np.array([0.0, 3.0, 7.5])
-    mean, var = blr.predict_speed(h)
+    mean, var = blr.posterior.predict_speed(blr.basis, h)
     for i, hi in enumerate(h):
         phi = np.array([1.0, hi, hi * hi])
         assert mean[i] == pytest.approx(phi @ post.mean, rel=1e-13, abs=1e-13)
@@ -204,8 +221,10 @@ def _quad_psi(basis, profile, t0, t1, breaks=()):
     pts = [p for p in breaks if lo < p < hi] or None
     out = np.empty(basis.dim)
     for j in range(basis.dim):
+
         def f(tau, j=j):
             return basis.phi(float(profile.mean(tau)))[0, j]
+
         val, _ = quad(f, t0, t1, epsabs=0.0, epsrel=1e-13, limit=400, points=pts)
         out[j] = val
     return out
@@ -363,8 +382,12 @@ def test_quadrature_cumulative_ca_spline_follows_numpy(name):
     table = make_psi(basis, prof, horizon_s=150.0, step_s=1.0)
     # exact at the grid points (an interpolating spline)
     grid = table.t_grid_s
-    np.testing.assert_allclose(_ca_values(table, grid), table.cumulative(grid), rtol=1e-9,
-                               atol=1e-9 * np.abs(table.cumulative(grid)).max())
+    np.testing.assert_allclose(
+        _ca_values(table, grid),
+        table.cumulative(grid),
+        rtol=1e-9,
+        atol=1e-9 * np.abs(table.cumulative(grid)).max(),
+    )
     # between them: 1e-3 of the component's size, and a few mm in θ for the paper's weights
     ts = np.linspace(0.0, 150.0, 1201)
     ref = table.cumulative(ts)
@@ -411,10 +434,11 @@ def test_basis_antiderivative_and_casadi_forms(name):
     x = ca.SX.sym("h")
     f_phi = ca.Function("phi", [x], [basis.phi_ca(x)])
     f_ad = ca.Function("ad", [x], [basis.antiderivative_ca(x)])
-    for i, hi in enumerate(h):
+    for _i, hi in enumerate(h):
         np.testing.assert_allclose(np.array(f_phi(hi)).ravel(), basis.phi(hi)[0], rtol=1e-13)
-        np.testing.assert_allclose(np.array(f_ad(hi)).ravel(), basis.antiderivative(hi)[0],
-                                   rtol=1e-13)
+        np.testing.assert_allclose(
+            np.array(f_ad(hi)).ravel(), basis.antiderivative(hi)[0], rtol=1e-13
+        )
     assert basis.phi(h).shape == (3, basis.dim)
 
 
@@ -458,16 +482,19 @@ def test_regression_config_builds_basis_and_prior():
     assert rff.prior().cov.shape == (7, 7)
 
 
-@pytest.mark.parametrize("kwargs, fragment", [
-    ({"prior_mean": (1.0,)}, "prior_mean needs 2"),
-    ({"prior_mean": (1.0, 2.0, 3.0)}, "prior_mean needs 2"),
-    ({"degree": 2, "prior_mean": (1.0, 2.0)}, "prior_mean needs 3"),
-    ({"basis": "rff", "rff_features": 5, "prior_mean": (0.0, 0.0)}, "prior_mean needs 5"),
-    ({"basis": "spline"}, "basis"),
-    ({"degree": 0}, "degree"),
-    ({"prior_variance": 0.0}, "prior_variance"),
-    ({"prior_variance": -1.0}, "prior_variance"),
-])
+@pytest.mark.parametrize(
+    "kwargs, fragment",
+    [
+        ({"prior_mean": (1.0,)}, "prior_mean needs 2"),
+        ({"prior_mean": (1.0, 2.0, 3.0)}, "prior_mean needs 2"),
+        ({"degree": 2, "prior_mean": (1.0, 2.0)}, "prior_mean needs 3"),
+        ({"basis": "rff", "rff_features": 5, "prior_mean": (0.0, 0.0)}, "prior_mean needs 5"),
+        ({"basis": "spline"}, "basis"),
+        ({"degree": 0}, "degree"),
+        ({"prior_variance": 0.0}, "prior_variance"),
+        ({"prior_variance": -1.0}, "prior_variance"),
+    ],
+)
 def test_regression_config_errors(kwargs, fragment):
     with pytest.raises(ValueError, match=fragment):
         RegressionConfig(**kwargs)

@@ -7,22 +7,19 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rdv_sumo.path import LinePath
-from rdv_sumo.planner import PlanInputs, PlannerConfig, RendezvousPlanner
-from rdv_sumo.profile import LinearDecayProfile
-from rdv_sumo.regression import BayesianLinearRegression, PolynomialBasis, Posterior, make_psi
-from rdv_sumo.risk import (
+from rdv_sumo.core.path import LinePath
+from rdv_sumo.core.planner import PlanInputs
+from rdv_sumo.core.risk import (
     RiskConfig,
     confidence_bound_m,
     decide,
     downside_potential,
-    variance_risk,
     worst_case_mission_energy_J,
 )
-from rdv_sumo.uas import UASConfig
+from rdv_sumo.core.uas import UASConfig
 
-PROFILE = LinearDecayProfile(10.0, 200.0)
-BASIS = PolynomialBasis(1)
+from conftest import PROFILE, paper_planner, paper_regression
+
 UAS_CFG = UASConfig()
 ROAD = LinePath()
 Z = 1.96
@@ -30,13 +27,8 @@ Z = 1.96
 
 def _solve(n_samples: int = 30, noise: float = 3.0, steps: int = 0, seed: int = 0):
     """A plan of the paper scenario after the warm-up (and optionally some receding steps)."""
-    rng = np.random.default_rng(seed)
-    blr = BayesianLinearRegression(BASIS, Posterior(np.zeros(2), 200.0 * np.eye(2), 0), noise)
-    t = np.arange(-float(n_samples), 0.0)
-    h = PROFILE.mean(t)
-    blr.update_many(h, 1.1 * h + rng.normal(0.0, noise, t.size))
-    planner = RendezvousPlanner(PlannerConfig(), UAS_CFG, ROAD,
-                                make_psi(BASIS, PROFILE, 1000.0), BASIS.dim)
+    blr, rng = paper_regression(seed, n_samples, noise)
+    planner = paper_planner(uas=UAS_CFG)
     x, e, theta, tc = np.array([500.0, 0.0]), 8000.0, 0.0, 0.0
     for _ in range(steps + 1):
         inputs = PlanInputs(tuple(x), e - 100.0, theta, tc, blr.posterior)
@@ -81,8 +73,8 @@ def test_downside_potential_by_hand(plan):
     assert rho == pytest.approx(worse - nominal, rel=1e-9)
     assert rho > 0.0
     assert worst_case_mission_energy_J(plan, ROAD, UAS_CFG, Z) == pytest.approx(
-        plan.energies_J[0] + worse, rel=1e-12)
-    assert variance_risk(plan, ROAD, UAS_CFG, Z) == plan.rendezvous_var_m2
+        plan.energies_J[0] + worse, rel=1e-12
+    )
 
 
 def test_zero_variance_gives_zero_risk(plan):
@@ -92,13 +84,16 @@ def test_zero_variance_gives_zero_risk(plan):
     neg = dataclasses.replace(plan, rendezvous_var_m2=-1e-12)
     assert downside_potential(neg, ROAD, UAS_CFG, Z) == pytest.approx(0.0, abs=1e-6)
     assert worst_case_mission_energy_J(flat, ROAD, UAS_CFG, Z) == pytest.approx(
-        plan.mission_energy_J, rel=1e-7)
+        plan.mission_energy_J, rel=1e-7
+    )
 
 
 def test_risk_grows_with_variance(plan):
     variances = np.array([0.0, 1.0, 10.0, 100.0, 1000.0, 1e4])
-    rho = [downside_potential(dataclasses.replace(plan, rendezvous_var_m2=v), ROAD, UAS_CFG, Z)
-           for v in variances]
+    rho = [
+        downside_potential(dataclasses.replace(plan, rendezvous_var_m2=v), ROAD, UAS_CFG, Z)
+        for v in variances
+    ]
     assert np.all(np.diff(rho) > 0.0)
     # and with z at fixed variance
     rz = [downside_potential(plan, ROAD, UAS_CFG, z) for z in (0.5, 1.0, 1.96, 3.0)]
@@ -158,11 +153,11 @@ def test_variance_is_not_a_decision_measure(plan):
     # ρ_R is in m² and E_risk^max in J: comparing them would be a unit error.
     with pytest.raises(ValueError, match="downside_potential"):
         RiskConfig(measure="variance")
-    assert variance_risk(plan) == plan.rendezvous_var_m2
 
 
-@pytest.mark.parametrize("kwargs", [dict(measure="cvar"), dict(confidence_z=0.0),
-                                    dict(max_risk_J=-1.0)])
+@pytest.mark.parametrize(
+    "kwargs", [dict(measure="cvar"), dict(confidence_z=0.0), dict(max_risk_J=-1.0)]
+)
 def test_risk_config_validation(kwargs):
     with pytest.raises(ValueError):
         RiskConfig(**kwargs)

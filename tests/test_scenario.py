@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from rdv_sumo.cli import main
-from rdv_sumo.scenario import (
+from rdv_sumo.cli.main import main
+from rdv_sumo.core.uas import UASConfig
+from rdv_sumo.mission.scenario import (
     ScenarioError,
     apply_overrides,
     from_table,
@@ -18,7 +19,6 @@ from rdv_sumo.scenario import (
     parse_scenario,
     read_toml,
 )
-from rdv_sumo.uas import UASConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 LOW = ROOT / "scenarios" / "paper_low_risk.toml"
@@ -54,10 +54,10 @@ def test_paper_scenarios_load(path, factor, noise):
     sc = load_scenario(path)
     assert sc.name == path.stem
     assert sc.source == str(path)
-    assert sc.world == "synthetic" and sc.sumo is None
+    assert sc.world == "synthetic"
     assert sc.seed == 0
-    assert sc.synthetic.driver_speed_factor == factor
-    assert sc.synthetic.road_direction == (1.0, 1.0)
+    assert sc.world_config.driver_speed_factor == factor
+    assert sc.world_config.road_direction == (1.0, 1.0)
     assert sc.measurement.speed_noise_std_mps == noise
     assert sc.uas == UASConfig()  # the paper's values are the defaults
     assert sc.uas.max_speed_mps == pytest.approx(10.0 * 2**0.5, rel=1e-15)
@@ -116,18 +116,21 @@ def test_missing_top_level_key(tmp_path):
     assert "broken.toml" in msg and "'name'" in msg
 
 
-@pytest.mark.parametrize("pattern, repl, key", [
-    (r"^initial_energy_J = 8000\.0", 'initial_energy_J = "8000"', "initial_energy_J"),
-    (r"^initial_energy_J = 8000\.0", "initial_energy_J = true", "initial_energy_J"),
-    (r"^initial_energy_J = 8000\.0", "initial_energy_J = nan", "initial_energy_J"),
-    (r"^max_risk_J = 200\.0", "max_risk_J = inf", "max_risk_J"),
-    (r"^warmup_steps = 30", "warmup_steps = 30.5", "warmup_steps"),
-    (r"^start_m = \[500\.0, 0\.0\]", "start_m = [500.0]", "start_m"),
-    (r"^start_m = \[500\.0, 0\.0\]", 'start_m = [500.0, "north"]', "start_m"),
-    (r"^kind = \"risk_aware\"", 'kind = "greedy"', "kind"),
-    (r"^seed = 0", 'seed = "zero"', "seed"),
-    (r"^prior_mean = \[\]", "prior_mean = 0.0", "prior_mean"),
-])
+@pytest.mark.parametrize(
+    "pattern, repl, key",
+    [
+        (r"^initial_energy_J = 8000\.0", 'initial_energy_J = "8000"', "initial_energy_J"),
+        (r"^initial_energy_J = 8000\.0", "initial_energy_J = true", "initial_energy_J"),
+        (r"^initial_energy_J = 8000\.0", "initial_energy_J = nan", "initial_energy_J"),
+        (r"^max_risk_J = 200\.0", "max_risk_J = inf", "max_risk_J"),
+        (r"^warmup_steps = 30", "warmup_steps = 30.5", "warmup_steps"),
+        (r"^start_m = \[500\.0, 0\.0\]", "start_m = [500.0]", "start_m"),
+        (r"^start_m = \[500\.0, 0\.0\]", 'start_m = [500.0, "north"]', "start_m"),
+        (r"^kind = \"risk_aware\"", 'kind = "greedy"', "kind"),
+        (r"^seed = 0", 'seed = "zero"', "seed"),
+        (r"^prior_mean = \[\]", "prior_mean = 0.0", "prior_mean"),
+    ],
+)
 def test_wrong_type(tmp_path, pattern, repl, key):
     msg = _error(_write(tmp_path, _edit(pattern, repl)))
     assert "broken.toml" in msg
@@ -156,15 +159,28 @@ OUT_OF_RANGE = [
     ("regression", r"^prior_mean = \[\]", "prior_mean = [1.0]", "prior_mean"),
     ("history", r"^decay_time_s = 200\.0", "decay_time_s = -200.0", "decay_time_s"),
     ("synthetic", r"^road_length_m = 1000\.0", "road_length_m = -1.0", "road_length_m"),
-    ("synthetic", r"^driver_speed_factor = 1\.1", "driver_speed_factor = 0.0",
-     "driver_speed_factor"),
-    pytest.param("measurement", r"^speed_noise_std_mps = 3\.0", "speed_noise_std_mps = -3.0",
-                 "speed_noise_std_mps"),
-    pytest.param("planner", r"^variance_weight = 1\.0", "variance_weight = -1.0",
-                 "variance_weight"),
+    (
+        "synthetic",
+        r"^driver_speed_factor = 1\.1",
+        "driver_speed_factor = 0.0",
+        "driver_speed_factor",
+    ),
+    pytest.param(
+        "measurement",
+        r"^speed_noise_std_mps = 3\.0",
+        "speed_noise_std_mps = -3.0",
+        "speed_noise_std_mps",
+    ),
+    pytest.param(
+        "planner", r"^variance_weight = 1\.0", "variance_weight = -1.0", "variance_weight"
+    ),
     pytest.param("uas", r"^loaded_mass_kg = 1\.0", "loaded_mass_kg = 0.0", "loaded_mass_kg"),
-    pytest.param("uas", r"^hover_coeff_W_per_kg = 1\.0", "hover_coeff_W_per_kg = -1.0",
-                 "hover_coeff_W_per_kg"),
+    pytest.param(
+        "uas",
+        r"^hover_coeff_W_per_kg = 1\.0",
+        "hover_coeff_W_per_kg = -1.0",
+        "hover_coeff_W_per_kg",
+    ),
 ]
 
 
@@ -265,8 +281,15 @@ def test_from_table_strict_and_lenient():
 def test_apply_overrides_with_dotted_keys():
     data = tomllib.loads(LOW_TEXT)
     before = copy.deepcopy(data)
-    out = apply_overrides(data, {"planner.kind": "risk_neutral", "seed": 7,
-                                 "sumo.demand.scale": 2.0, "risk.max_risk_J": 50.0})
+    out = apply_overrides(
+        data,
+        {
+            "planner.kind": "risk_neutral",
+            "seed": 7,
+            "sumo.demand.scale": 2.0,
+            "risk.max_risk_J": 50.0,
+        },
+    )
     assert data == before  # the input is not modified
     assert out["planner"]["kind"] == "risk_neutral"
     assert out["seed"] == 7
@@ -292,12 +315,17 @@ def test_load_scenario_with_overrides():
 # ----------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("edit, fragments", [
-    ((r"^max_speed_mps = .*$", r"\g<0>\ncolour = 'red'"), ["broken.toml", "colour"]),
-    ((r"^initial_energy_J = 8000\.0", 'initial_energy_J = "8000"'),
-     ["broken.toml", "initial_energy_J"]),
-    ((r"^max_risk_J = 200\.0", "max_risk_J = = 200.0"), ["broken.toml", "not valid TOML"]),
-])
+@pytest.mark.parametrize(
+    "edit, fragments",
+    [
+        ((r"^max_speed_mps = .*$", r"\g<0>\ncolour = 'red'"), ["broken.toml", "colour"]),
+        (
+            (r"^initial_energy_J = 8000\.0", 'initial_energy_J = "8000"'),
+            ["broken.toml", "initial_energy_J"],
+        ),
+        ((r"^max_risk_J = 200\.0", "max_risk_J = = 200.0"), ["broken.toml", "not valid TOML"]),
+    ],
+)
 def test_cli_run_bad_file_exits_2_without_traceback(tmp_path, monkeypatch, capsys, edit, fragments):
     monkeypatch.chdir(tmp_path)
     p = _write(tmp_path, _edit(*edit))
@@ -321,8 +349,9 @@ def test_cli_run_missing_file(tmp_path, monkeypatch, capsys):
 
 def test_cli_run_with_a_missing_history_file_exits_2(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    p = _write(tmp_path, _edit(r'^kind = "linear_decay".*$',
-                               'kind = "file"\nfile = "nowhere.parquet"'))
+    p = _write(
+        tmp_path, _edit(r'^kind = "linear_decay".*$', 'kind = "file"\nfile = "nowhere.parquet"')
+    )
     assert load_scenario(p).history.file == "nowhere.parquet"  # the file itself validates
     code = main(["run", str(p), "--no-figures", "--out", str(tmp_path / "out")])
     _, err = capsys.readouterr()
@@ -331,5 +360,7 @@ def test_cli_run_with_a_missing_history_file_exits_2(tmp_path, monkeypatch, caps
 
 
 def test_time_step_longer_than_the_dwell_time_is_refused():
-    with pytest.raises(ScenarioError, match="time_step_s = 2 is longer than \\[planner\\] dwell_time_s"):
+    with pytest.raises(
+        ScenarioError, match="time_step_s = 2 is longer than \\[planner\\] dwell_time_s"
+    ):
         load_scenario(ROOT / "scenarios" / "paper_low_risk.toml", {"mission.time_step_s": 2.0})

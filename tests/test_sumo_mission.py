@@ -12,17 +12,28 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rdv_sumo.cli import main
+from rdv_sumo.cli.main import main
+from rdv_sumo.mission.build import make_world, run_scenario
+from rdv_sumo.mission.scenario import load_scenario
 from rdv_sumo.outputs import summary_json
-from rdv_sumo.scenario import load_scenario, make_world, run_scenario
 
 pytestmark = pytest.mark.sumo
 
 ROOT = Path(__file__).resolve().parents[1]
 BERLIN = ROOT / "scenarios" / "berlin_adlershof.toml"
 GRID = ROOT / "scenarios" / "grid.toml"
-SUMMARY_KEYS = {"outcome", "decision", "decision_time_s", "rho_at_decision_J", "energy_left_J",
-                "min_energy_J", "seed", "scenario", "network", "sumo_time_s"}
+SUMMARY_KEYS = {
+    "outcome",
+    "decision",
+    "decision_time_s",
+    "rho_at_decision_J",
+    "energy_left_J",
+    "min_energy_J",
+    "seed",
+    "scenario",
+    "network",
+    "sumo_time_s",
+}
 LANE_HALF_WIDTH_M = 3.2 / 2
 
 
@@ -73,9 +84,23 @@ def test_same_seed_gives_identical_summary_in_and_across_processes(berlin, tmp_p
     texts = [summary_json(run_scenario(berlin, 3).summary) for _ in range(2)]
     assert texts[0] == texts[1]
     for i in range(2):
-        subprocess.run([sys.executable, "-m", "rdv_sumo.cli", "run", str(BERLIN), "--seed", "3",
-                        "--out", str(tmp_path / f"p{i}"), "--no-figures"],
-                       check=True, capture_output=True, cwd=tmp_path)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "rdv_sumo.cli",
+                "run",
+                str(BERLIN),
+                "--seed",
+                "3",
+                "--out",
+                str(tmp_path / f"p{i}"),
+                "--no-figures",
+            ],
+            check=True,
+            capture_output=True,
+            cwd=tmp_path,
+        )
     files = [(tmp_path / f"p{i}" / "summary.json").read_bytes() for i in range(2)]
     assert files[0] == files[1]
     assert json.loads(files[0]) == json.loads(texts[0])
@@ -95,20 +120,28 @@ def test_grid_mission_with_cli_outputs(tmp_path):
 
 def test_car_arriving_before_the_rendezvous_is_a_safe_abort(berlin):
     # A short route: the car reaches its destination long before the UAS could decide.
-    short = load_scenario(BERLIN, {"sumo.target.origin_edge": "-143308562#6",
-                                   "sumo.target.destination_edge": "46039050#4",
-                                   "mission.warmup_steps": 5})
+    short = load_scenario(
+        BERLIN,
+        {
+            "sumo.target.origin_edge": "-143308562#6",
+            "sumo.target.destination_edge": "46039050#4",
+            "mission.warmup_steps": 5,
+        },
+    )
     s = run_scenario(short, 0).summary
     assert s["outcome"] == "abort"
     assert "arrived" in s["reason"]
     assert s["min_energy_J"] >= 0.0
 
 
-@pytest.mark.parametrize("overrides, words", [
-    ({"sumo.target.origin_edge": "no_such_edge"}, ["no_such_edge"]),
-    ({"uas.start_m": [-1.0e6, 0.0]}, ["start_m", "outside the network"]),
-    ({"sumo.network": "atlantis"}, ["atlantis"]),
-])
+@pytest.mark.parametrize(
+    "overrides, words",
+    [
+        ({"sumo.target.origin_edge": "no_such_edge"}, ["no_such_edge"]),
+        ({"uas.start_m": [-1.0e6, 0.0]}, ["start_m", "outside the network"]),
+        ({"sumo.network": "atlantis"}, ["atlantis"]),
+    ],
+)
 def test_bad_city_input_is_an_error_outcome_with_a_reason(overrides, words):
     scenario = load_scenario(BERLIN, overrides)
     s = run_scenario(scenario, 0).summary
@@ -119,8 +152,9 @@ def test_bad_city_input_is_an_error_outcome_with_a_reason(overrides, words):
 
 def test_cli_writes_the_error_summary_and_exits_2(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
-    bad.write_text(BERLIN.read_text().replace('origin_edge = "-143308562#6"',
-                                              'origin_edge = "no_such_edge"'))
+    bad.write_text(
+        BERLIN.read_text().replace('origin_edge = "-143308562#6"', 'origin_edge = "no_such_edge"')
+    )
     code = main(["run", str(bad), "--out", str(tmp_path / "out")])
     err = capsys.readouterr()
     assert code == 2
@@ -132,8 +166,14 @@ def test_cli_writes_the_error_summary_and_exits_2(tmp_path, capsys):
 
 def test_uas_positions_may_be_given_as_lon_lat(berlin):
     lon, lat = 13.5292053, 52.4336258  # the depot (1220, 1040) of the Berlin scenario
-    geo = load_scenario(BERLIN, {"uas.start_lonlat": [lon, lat], "uas.landing_lonlat": [lon, lat],
-                                 "uas.abort_lonlat": [lon, lat]})
+    geo = load_scenario(
+        BERLIN,
+        {
+            "uas.start_lonlat": [lon, lat],
+            "uas.landing_lonlat": [lon, lat],
+            "uas.abort_lonlat": [lon, lat],
+        },
+    )
     world = make_world(geo, 0)
     try:
         x, y = world.lonlat_to_xy(lon, lat)

@@ -16,14 +16,19 @@ import sys
 import numpy as np
 import pytest
 
-from rdv_sumo.measurement import MeasurementModel
-from rdv_sumo.path import PolylinePath
-from rdv_sumo.profile import TabulatedProfile
+from rdv_sumo.core.measurement import MeasurementModel
+from rdv_sumo.core.path import PolylinePath
+from rdv_sumo.core.profile import TabulatedProfile
 from rdv_sumo.worlds.base import Observation, WorldError
-from rdv_sumo.worlds.sumo import (DemandConfig, DriverConfig, SumoWorld, SumoWorldConfig,
-                                  TargetConfig)
-from rdv_sumo.worlds.sumo import TARGET_ID
-from rdv_sumo.worlds.sumo_route import RouteGeometry
+from rdv_sumo.worlds.sumo.route import RouteGeometry
+from rdv_sumo.worlds.sumo.world import (
+    TARGET_ID,
+    DemandConfig,
+    DriverConfig,
+    SumoWorld,
+    SumoWorldConfig,
+    TargetConfig,
+)
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 NOISE = MeasurementModel(speed_noise_std_mps=1.0, position_noise_std_m=0.5)
@@ -56,8 +61,9 @@ def drive(world: SumoWorld, max_steps: int = 5000) -> list[Observation]:
     return observations
 
 
-def along_and_across(path: PolylinePath, theta: float,
-                     xy: tuple[float, float]) -> tuple[float, float]:
+def along_and_across(
+    path: PolylinePath, theta: float, xy: tuple[float, float]
+) -> tuple[float, float]:
     """Offset of a SUMO position from path.position(θ): along the tangent and across it (m)."""
     d = np.asarray(xy) - path.position(theta)
     t = path.tangent(theta)
@@ -97,6 +103,7 @@ def assert_follows_path(world: SumoWorld, observations: list[Observation]) -> No
 
 # --- the geometry on every step --------------------------------------------------------------
 
+
 @pytest.mark.sumo
 def test_grid_drive_follows_path_and_arrives() -> None:
     with SumoWorld(grid_config(), seed=2, time_step_s=0.5, measurement=NOISE) as world:
@@ -107,7 +114,8 @@ def test_grid_drive_follows_path_and_arrives() -> None:
         assert first.car_time_s == pytest.approx(0.5)  # one step after SUMO inserted the car
         assert first.world_time_s == pytest.approx(first.car_time_s + 60.0)
         assert [o.world_time_s for o in observations] == pytest.approx(
-            [first.world_time_s + 0.5 * i for i in range(len(observations))])
+            [first.world_time_s + 0.5 * i for i in range(len(observations))]
+        )
         assert last.event == "arrived" and not last.car_active
         assert last.theta_true_m > world.path.length_m - 10.0
         # After the car is gone the θ fields keep their last values, the clocks run on.
@@ -115,7 +123,7 @@ def test_grid_drive_follows_path_and_arrives() -> None:
         assert (after.car_active, after.event) == (False, "arrived")
         assert after.theta_true_m == last.theta_true_m and after.car_xy_m == last.car_xy_m
         assert after.world_time_s == pytest.approx(last.world_time_s + 0.5)
-        assert world.summary()["sumo_time_s"] == pytest.approx(after.world_time_s)
+        assert world.summary().sumo_time_s == pytest.approx(after.world_time_s)
 
 
 @pytest.fixture(scope="module")
@@ -123,8 +131,9 @@ def berlin_run() -> dict:
     """One drive over the Berlin-Adlershof scenario route, plus geo checks while SUMO runs."""
     import libsumo
 
-    config = SumoWorldConfig(warmup_s=60.0, demand=DemandConfig(periods=((0.0, 900.0, 600.0),)),
-                             target=BERLIN_ROUTE)
+    config = SumoWorldConfig(
+        warmup_s=60.0, demand=DemandConfig(periods=((0.0, 900.0, 600.0),)), target=BERLIN_ROUTE
+    )
     world = SumoWorld(config, seed=11, time_step_s=1.0, measurement=NOISE)
     try:
         observations = drive(world)
@@ -137,8 +146,9 @@ def berlin_run() -> dict:
         summary = world.summary()
     finally:
         world.close()
-    return dict(world=world, observations=observations, geo=geo, ends_lonlat=ends_lonlat,
-                summary=summary)
+    return dict(
+        world=world, observations=observations, geo=geo, ends_lonlat=ends_lonlat, summary=summary
+    )
 
 
 def _lane_midpoint(shape: list[tuple[float, float]]) -> tuple[float, float]:
@@ -152,8 +162,8 @@ def test_berlin_drive_follows_path_and_arrives(berlin_run: dict) -> None:
     assert 1900 < world.path.length_m < 2100
     assert_follows_path(world, observations)
     assert observations[-1].event == "arrived"
-    assert berlin_run["summary"]["network"] == "berlin_adlershof"
-    assert berlin_run["summary"]["sumo_version"].startswith("1.")
+    assert berlin_run["summary"].network == "berlin_adlershof"
+    assert berlin_run["summary"].sumo_version.startswith("1.")
 
 
 @pytest.mark.sumo
@@ -162,9 +172,12 @@ def test_lane_length_differs_from_shape_length() -> None:
     odometer would place the car 13 m ahead of where SUMO draws it; θ must not."""
     import libsumo
 
-    config = SumoWorldConfig(network="ingolstadt", warmup_s=0.0, demand=NO_TRAFFIC,
-                             target=TargetConfig(origin_edge="737320747#4",
-                                                 destination_edge="148050455#1"))
+    config = SumoWorldConfig(
+        network="ingolstadt",
+        warmup_s=0.0,
+        demand=NO_TRAFFIC,
+        target=TargetConfig(origin_edge="737320747#4", destination_edge="148050455#1"),
+    )
     with SumoWorld(config, seed=0, time_step_s=0.5, measurement=NOISE) as world:
         observations = [world.reset()]
         depart_pos = libsumo.vehicle.getLanePosition(TARGET_ID)
@@ -172,14 +185,16 @@ def test_lane_length_differs_from_shape_length() -> None:
         while observations[-1].car_active:
             obs = observations[-1]
             odo_theta = libsumo.vehicle.getDistance(TARGET_ID) + depart_pos
-            odometer_error = max(odometer_error,
-                                 abs(along_and_across(world.path, odo_theta, obs.car_xy_m)[0]))
+            odometer_error = max(
+                odometer_error, abs(along_and_across(world.path, odo_theta, obs.car_xy_m)[0])
+            )
             observations.append(world.step())
         assert_follows_path(world, observations)
         assert odometer_error > 5.0
 
 
 # --- determinism -----------------------------------------------------------------------------
+
 
 def _run_grid(seed: int, steps: int = 120) -> list[Observation]:
     with SumoWorld(grid_config(), seed=seed, time_step_s=0.5, measurement=NOISE) as world:
@@ -200,22 +215,30 @@ def test_same_seed_same_observations_other_seed_differs() -> None:
 def test_same_seed_same_observations_in_another_process() -> None:
     code = (
         "import dataclasses, json\n"
-        "from rdv_sumo.measurement import MeasurementModel\n"
-        "from rdv_sumo.worlds.sumo import *\n"
+        "from rdv_sumo.core.measurement import MeasurementModel\n"
+        "from rdv_sumo.worlds.sumo.config import *\n"
+        "from rdv_sumo.worlds.sumo.world import SumoWorld\n"
         f"config = {grid_config()!r}\n"
         f"world = SumoWorld(config, seed=3, time_step_s=0.5, measurement={NOISE!r})\n"
         "obs = [world.reset()] + [world.step() for _ in range(120)]\n"
         "world.close()\n"
         "print(json.dumps([dataclasses.astuple(o) for o in obs]))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
-                          check=True, env=dict(os.environ))
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+        env=dict(os.environ),
+    )
     theirs = json.loads(proc.stdout)
     ours = json.loads(json.dumps([dataclasses.astuple(o) for o in _run_grid(3)]))
     assert theirs == ours
 
 
 # --- faults ----------------------------------------------------------------------------------
+
 
 @pytest.mark.sumo
 def test_unknown_edge_is_a_clear_error() -> None:
@@ -227,24 +250,28 @@ def test_unknown_edge_is_a_clear_error() -> None:
 @pytest.mark.sumo
 def test_unconnected_route_is_a_clear_error() -> None:
     # 40191607#1 leaves Berlin-Adlershof to the north-west: nothing can be reached from it.
-    config = SumoWorldConfig(target=TargetConfig(origin_edge="40191607#1",
-                                                 destination_edge=BERLIN_ROUTE.origin_edge))
+    config = SumoWorldConfig(
+        target=TargetConfig(origin_edge="40191607#1", destination_edge=BERLIN_ROUTE.origin_edge)
+    )
     with pytest.raises(WorldError, match=r"no route .* from edge '40191607#1'.*not connected"):
         SumoWorld(config, seed=0, time_step_s=0.5, measurement=NOISE)
 
 
 @pytest.mark.sumo
 def test_lonlat_outside_the_network_is_a_clear_error() -> None:
-    config = SumoWorldConfig(target=TargetConfig(origin_lonlat=(13.40, 52.52),  # Berlin-Mitte
-                                                 destination_edge=BERLIN_ROUTE.destination_edge))
+    config = SumoWorldConfig(
+        target=TargetConfig(
+            origin_lonlat=(13.40, 52.52),  # Berlin-Mitte
+            destination_edge=BERLIN_ROUTE.destination_edge,
+        )
+    )
     with pytest.raises(WorldError, match=r"outside network osm\.net\.xml"):
         SumoWorld(config, seed=0, time_step_s=0.5, measurement=NOISE)
 
 
 @pytest.mark.sumo
 def test_lonlat_on_a_network_without_projection_is_a_clear_error() -> None:
-    config = grid_config(target=TargetConfig(origin_lonlat=(13.5, 52.4),
-                                             destination_edge="C2C3"))
+    config = grid_config(target=TargetConfig(origin_lonlat=(13.5, 52.4), destination_edge="C2C3"))
     with pytest.raises(WorldError, match="not geo-referenced"):
         SumoWorld(config, seed=0, time_step_s=0.5, measurement=NOISE)
 
@@ -262,8 +289,9 @@ def test_teleport_ends_the_drive() -> None:
 def test_removed_car_ends_the_drive() -> None:
     import libsumo
 
-    with SumoWorld(grid_config(demand=NO_TRAFFIC), seed=0, time_step_s=1.0,
-                   measurement=NOISE) as world:
+    with SumoWorld(
+        grid_config(demand=NO_TRAFFIC), seed=0, time_step_s=1.0, measurement=NOISE
+    ) as world:
         world.reset()
         before = [world.step() for _ in range(5)][-1]
         libsumo.vehicle.remove(TARGET_ID)
@@ -274,6 +302,7 @@ def test_removed_car_ends_the_drive() -> None:
 
 # --- lon/lat, bounds, routes -----------------------------------------------------------------
 
+
 @pytest.mark.sumo
 def test_lonlat_to_xy_matches_sumo(berlin_run: dict) -> None:
     world = berlin_run["world"]
@@ -282,15 +311,17 @@ def test_lonlat_to_xy_matches_sumo(berlin_run: dict) -> None:
     xmin, ymin, xmax, ymax = world.bounds_m
     assert (xmin, ymin) == pytest.approx((0.0, 0.0)) and xmax > 2000 and ymax > 3000
     pts = world.path.points_m
-    assert np.all((pts[:, 0] >= xmin) & (pts[:, 0] <= xmax) & (pts[:, 1] >= ymin)
-                  & (pts[:, 1] <= ymax))
+    assert np.all(
+        (pts[:, 0] >= xmin) & (pts[:, 0] <= xmax) & (pts[:, 1] >= ymin) & (pts[:, 1] <= ymax)
+    )
 
 
 @pytest.mark.sumo
 def test_route_from_lonlat(berlin_run: dict) -> None:
     origin, destination = berlin_run["ends_lonlat"]
-    config = SumoWorldConfig(target=TargetConfig(origin_lonlat=origin,
-                                                 destination_lonlat=destination))
+    config = SumoWorldConfig(
+        target=TargetConfig(origin_lonlat=origin, destination_lonlat=destination)
+    )
     world = SumoWorld(config, seed=0, time_step_s=1.0, measurement=NOISE)
     assert world.route_edges[0] == BERLIN_ROUTE.origin_edge
     assert world.route_edges[-1] == BERLIN_ROUTE.destination_edge
@@ -298,8 +329,9 @@ def test_route_from_lonlat(berlin_run: dict) -> None:
 
 @pytest.mark.sumo
 def test_route_drawn_by_seed_is_long_and_reproducible() -> None:
-    config = SumoWorldConfig(target=TargetConfig(min_route_length_m=1500.0,
-                                                 max_route_length_m=3000.0))
+    config = SumoWorldConfig(
+        target=TargetConfig(min_route_length_m=1500.0, max_route_length_m=3000.0)
+    )
     a = SumoWorld(config, seed=5, time_step_s=1.0, measurement=NOISE)
     b = SumoWorld(config, seed=5, time_step_s=1.0, measurement=NOISE)
     assert a.route_edges == b.route_edges
@@ -322,6 +354,7 @@ def test_default_profile_walks_the_route(berlin_run: dict) -> None:
 
 
 # --- lifecycle -------------------------------------------------------------------------------
+
 
 @pytest.mark.sumo
 def test_close_is_idempotent_and_removes_files() -> None:
@@ -367,8 +400,10 @@ def test_a_run_prints_nothing(capfd: pytest.CaptureFixture[str]) -> None:
 
 
 @pytest.mark.sumo
-@pytest.mark.skipif(bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")),
-                    reason="a display is available")
+@pytest.mark.skipif(
+    bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")),
+    reason="a display is available",
+)
 def test_gui_without_display_is_a_clear_error() -> None:
     with SumoWorld(grid_config(), seed=0, time_step_s=0.5, measurement=NOISE, gui=True) as world:
         with pytest.raises(WorldError, match="no display"):
@@ -380,8 +415,9 @@ def test_gui_without_display_is_a_clear_error() -> None:
 def test_gui_run_matches_headless_and_draws_the_plan() -> None:
     code = (
         "import dataclasses, json\n"
-        "from rdv_sumo.measurement import MeasurementModel\n"
-        "from rdv_sumo.worlds.sumo import *\n"
+        "from rdv_sumo.core.measurement import MeasurementModel\n"
+        "from rdv_sumo.worlds.sumo.config import *\n"
+        "from rdv_sumo.worlds.sumo.world import SumoWorld\n"
         f"config = {grid_config()!r}\n"
         f"world = SumoWorld(config, seed=3, time_step_s=0.5, measurement={NOISE!r}, gui=True)\n"
         "obs = [world.reset()]\n"
@@ -392,9 +428,15 @@ def test_gui_run_matches_headless_and_draws_the_plan() -> None:
         "world.close()\n"
         "print(json.dumps([[dataclasses.astuple(o) for o in obs], drawn]))\n"
     )
-    proc = subprocess.run(["xvfb-run", "-a", sys.executable, "-c", code], cwd=REPO,
-                          capture_output=True, text=True, check=True, env=dict(os.environ),
-                          timeout=120)
+    proc = subprocess.run(
+        ["xvfb-run", "-a", sys.executable, "-c", code],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+        env=dict(os.environ),
+        timeout=120,
+    )
     observations, drawn = json.loads(proc.stdout.strip().splitlines()[-1])
     assert drawn == ["rdv_uas", "rdv_wp_0", "rdv_wp_1", "rdv_wp_2", "rdv_plan"]
     headless = json.loads(json.dumps([dataclasses.astuple(o) for o in _run_grid(3, steps=40)]))
@@ -402,6 +444,7 @@ def test_gui_run_matches_headless_and_draws_the_plan() -> None:
 
 
 # --- configuration (no SUMO) -----------------------------------------------------------------
+
 
 def test_config_range_errors_name_the_field() -> None:
     with pytest.raises(ValueError, match=r"sumo\.drivers\.sigma_min must be in \[0, 1\]"):
@@ -421,8 +464,9 @@ def test_config_range_errors_name_the_field() -> None:
 def test_config_accepts_toml_lists() -> None:
     demand = DemandConfig(periods=[[0, 600, 300], [600, 1200, 900]])  # as tomllib returns them
     assert demand.periods == ((0, 600, 300), (600, 1200, 900))
-    target = TargetConfig(origin_lonlat=[13.5, 52.43], destination_lonlat=[13.55, 52.44],
-                          via_edges=["a", "b"])
+    target = TargetConfig(
+        origin_lonlat=[13.5, 52.43], destination_lonlat=[13.55, 52.44], via_edges=["a", "b"]
+    )
     assert target.origin_lonlat == (13.5, 52.43) and target.via_edges == ("a", "b")
     hash(SumoWorldConfig(demand=demand, target=target))  # frozen and hashable
 

@@ -5,11 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from ..path import Path
-from ..profile import HistoricalProfile
+from rdv_sumo.core.path import Path
+from rdv_sumo.core.profile import HistoricalProfile
+from rdv_sumo.errors import UserError
 
 
-class WorldError(ValueError):
+class WorldError(UserError):
     """A world could not be built or run as configured; the message names the fix."""
 
 

@@ -8,14 +8,13 @@ samples are taken before the mission starts at t = 0, as in the paper's code).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from ..measurement import MeasurementModel
-from ..path import LinePath
-from ..profile import HistoricalProfile
-from .base import Observation
+from rdv_sumo.core.measurement import MeasurementModel
+from rdv_sumo.core.path import LinePath
+from rdv_sumo.core.profile import HistoricalProfile
+from rdv_sumo.worlds.base import Observation, WorldError
 
 
 @dataclass(frozen=True)
@@ -38,11 +37,43 @@ class SyntheticWorldConfig:
             raise ValueError("driver_speed_factor must be positive")
 
 
+@dataclass(frozen=True)
+class SyntheticReport:
+    """The paper road's entries in a mission summary."""
+
+    world: str = "synthetic"
+
+
 class SyntheticWorld:
     """Implements the `World` protocol for the paper road."""
 
-    def __init__(self, config: SyntheticWorldConfig, profile: HistoricalProfile, seed: int,
-                 time_step_s: float, measurement: MeasurementModel) -> None:
+    @classmethod
+    def build(
+        cls,
+        config: SyntheticWorldConfig,
+        *,
+        seed: int,
+        time_step_s: float,
+        measurement: MeasurementModel,
+        profile: HistoricalProfile | None,
+        gui: bool = False,
+    ) -> SyntheticWorld:
+        """The registry's constructor (`rdv_sumo.worlds.registry`); the road has no GUI."""
+        if profile is None:
+            raise WorldError(
+                "the synthetic road draws its car from the historical profile; "
+                "give [history] kind = 'linear_decay'"
+            )
+        return cls(config, profile, seed, time_step_s, measurement)
+
+    def __init__(
+        self,
+        config: SyntheticWorldConfig,
+        profile: HistoricalProfile,
+        seed: int,
+        time_step_s: float,
+        measurement: MeasurementModel,
+    ) -> None:
         self.config = config
         self._profile = profile
         self._path = LinePath(config.road_origin_m, config.road_direction, config.road_length_m)
@@ -85,8 +116,17 @@ class SyntheticWorld:
         theta_m, speed_m = self._measurement.measure(self._theta, speed, self._rng)
         xy = self._path.position(self._theta)
         active = self._theta <= self.config.road_length_m
-        return Observation(self._t, self._t, self._theta, speed, theta_m, speed_m,
-                           (float(xy[0]), float(xy[1])), active, "" if active else "arrived")
+        return Observation(
+            self._t,
+            self._t,
+            self._theta,
+            speed,
+            theta_m,
+            speed_m,
+            (float(xy[0]), float(xy[1])),
+            active,
+            "" if active else "arrived",
+        )
 
     def default_profile(self) -> HistoricalProfile:
         return self._profile
@@ -94,8 +134,8 @@ class SyntheticWorld:
     def render(self, uas_xy_m: tuple[float, float], waypoints_m: list[tuple[float, float]]) -> None:
         return None
 
-    def summary(self) -> dict[str, Any]:
-        return {"world": "synthetic"}
+    def summary(self) -> SyntheticReport:
+        return SyntheticReport()
 
     def close(self) -> None:
         return None
