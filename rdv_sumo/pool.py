@@ -29,13 +29,15 @@ def _ignore_interrupt() -> None:
 
 def process_pool(workers: int, start_method: str = "spawn") -> ProcessPoolExecutor:
     """A pool of `workers` processes that leave Ctrl-C to their parent."""
-    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(start_method),
-                               initializer=_ignore_interrupt)
+    return ProcessPoolExecutor(
+        workers, mp_context=multiprocessing.get_context(start_method), initializer=_ignore_interrupt
+    )
 
 
 def progress_bar(total: int, unit: str, enabled: bool = True, **options: Any) -> Any:
     """A tqdm bar on stderr (disabled unless `enabled`); `options` go to tqdm."""
     from tqdm import tqdm  # only the commands that show progress pay for the import
 
-    return tqdm(total=total, unit=unit, file=sys.stderr, disable=not enabled,
-                dynamic_ncols=True, **options)
+    return tqdm(
+        total=total, unit=unit, file=sys.stderr, disable=not enabled, dynamic_ncols=True, **options
+    )

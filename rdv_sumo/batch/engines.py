@@ -13,8 +13,6 @@ scenarios' referenced files at the same paths, and should run one thread each
 from __future__ import annotations
 
 import copy
-import multiprocessing
-import signal
 import sys
 import threading
 import time
@@ -27,13 +25,15 @@ from typing import Any
 
 from rdv_sumo.batch.rows import error_row, make_row
 from rdv_sumo.batch.sweep import Task
+from rdv_sumo.errors import UserError
 from rdv_sumo.mission.scenario import parse_scenario
+from rdv_sumo.pool import process_pool
 
 __all__ = ["BatchError", "DaskEngine", "LocalEngine", "RowSink", "run_mission", "run_task"]
 
 
 # Raised by the engines and by rdv_sumo.batch.run_batch (rdv_sumo.batch re-exports it).
-class BatchError(RuntimeError):
+class BatchError(UserError):
     """The batch cannot go on (the output directory is in use, the cluster went away, ...)."""
 
 
@@ -72,12 +72,6 @@ def run_task(task: Task, runner: Callable[[Task], dict[str, Any]] = run_mission)
     return make_row(task, summary, error, None, time.perf_counter() - start)
 
 
-def _worker_init() -> None:
-    # Ctrl-C reaches the whole process group; only the batch process handles it (it stops the
-    # workers), so that an interrupted mission is not recorded as an error row.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 # ----------------------------------------------------------------------------------------------
 # Engines
 # ----------------------------------------------------------------------------------------------
@@ -114,7 +108,7 @@ class LocalEngine:
         self.workers = workers
         self.task_fn = task_fn
         self.window = window or 2 * workers
-        self.context = multiprocessing.get_context(start_method)
+        self.start_method = start_method
 
     def describe(self) -> str:
         return f"local process pool, {self.workers} worker{'s' * (self.workers != 1)}"
@@ -130,7 +124,7 @@ class LocalEngine:
 
     def _run_pool(self, queue: deque[Task], on_row: RowSink, workers: int) -> list[Task]:
         """Run tasks off `queue`; returns the tasks in flight if the pool broke, else []."""
-        executor = ProcessPoolExecutor(workers, mp_context=self.context, initializer=_worker_init)
+        executor = process_pool(workers, self.start_method)
         inflight: dict[Future, Task] = {}
         clean = False
         try:

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -38,6 +36,7 @@ from rdv_sumo.batch.sweep import (
     Task,
 )
 from rdv_sumo.outputs import atomic_path, jsonable
+from rdv_sumo.pool import progress_bar, usable_cpus
 
 # ----------------------------------------------------------------------------------------------
 # The batch
@@ -196,14 +195,10 @@ def outcome_text(outcomes: Counter) -> str:
 def _progress_bar(stats: BatchStats, enabled: bool) -> Any:
     if not enabled:
         return None
-    from tqdm import tqdm
-
-    return tqdm(
-        total=stats.total,
+    return progress_bar(
+        stats.total,
+        "mission",
         initial=stats.skipped,
-        unit="mission",
-        file=sys.stderr,
-        dynamic_ncols=True,
         mininterval=0.5,
         smoothing=0.05,
         bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} missions "
@@ -212,10 +207,8 @@ def _progress_bar(stats: BatchStats, enabled: bool) -> Any:
 
 
 def default_workers() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        return max(1, os.cpu_count() or 1)
+    """One mission per CPU this process may use."""
+    return usable_cpus()
 
 
 # ----------------------------------------------------------------------------------------------

@@ -17,7 +17,8 @@ from rdv_sumo.history.make import (
 from rdv_sumo.history.probes import default_workers
 from rdv_sumo.history.store import History
 from rdv_sumo.mission.profiles import default_output_path, make_and_write
-from rdv_sumo.mission.scenario import ScenarioError, load_scenario
+from rdv_sumo.mission.scenario import ScenarioError, load_scenario, resolve_scenario_path
+from rdv_sumo.viz.history import write_history_plot
 
 
 def _summary_lines(
@@ -57,7 +58,7 @@ def _summary_lines(
 
 
 def cmd_history(args: argparse.Namespace) -> int:
-    scenario = load_scenario(pathlib.Path(args.scenario))
+    scenario = load_scenario(resolve_scenario_path(args.scenario))
     out = pathlib.Path(args.out) if args.out else default_output_path(scenario)
     workers = default_workers(args.runs) if args.workers is None else args.workers
     for name, value, low in (
@@ -77,12 +78,13 @@ def cmd_history(args: argparse.Namespace) -> int:
         out,
         runs=args.runs,
         seed=args.seed,
-        plot=not args.no_plot,
         workers=workers,
         probes_per_run=args.probes,
         probe_spacing_s=args.probe_spacing,
         progress=not args.no_progress,
     )
+    if not args.no_plot:
+        write_history_plot(out.with_suffix(".png"), history)
     seconds = time.perf_counter() - start
     print("\n".join(_summary_lines(history, out, not args.no_plot, seconds, workers)))
     return 0
@@ -100,7 +102,7 @@ def add_cli(sub: argparse._SubParsersAction) -> None:
         "traces, as one Parquet file with a plot beside it (same name, .png).  Use "
         'it in a scenario with [history] kind = "file", file = "PATH".',
     )
-    p.add_argument("scenario", help="scenario TOML (world = 'sumo')")
+    p.add_argument("scenario", help="scenario TOML or shipped scenario name (world = 'sumo')")
     p.add_argument(
         "--runs",
         type=int,

@@ -26,9 +26,6 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import math
-import multiprocessing
-import os
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +33,7 @@ import pandas as pd
 
 from rdv_sumo.core.measurement import MeasurementModel
 from rdv_sumo.history.fit import TRACE_COLUMNS, TimeBin
+from rdv_sumo.pool import process_pool, progress_bar, usable_cpus
 from rdv_sumo.worlds.base import WorldError
 from rdv_sumo.worlds.sumo.config import DemandConfig, SumoWorldConfig
 
@@ -218,43 +216,27 @@ def _run_probes_job(args: tuple[ProbeSetup, ProbeRun]) -> tuple[int, pd.DataFram
 
 def default_workers(runs: int) -> int:
     """One worker per CPU this process may use, at most one per run."""
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cpus = os.cpu_count() or 1
-    return max(1, min(cpus, runs))
+    return max(1, min(usable_cpus(), runs))
 
 
 def collect_traces(
     setup: ProbeSetup, runs: list[ProbeRun], workers: int | None = None, progress: bool = True
 ) -> pd.DataFrame:
-    """Every run's traces, in run order; `workers` processes (default: one per CPU, at most
-    one per run; 1 runs in this process).  A progress bar over the runs goes to stderr."""
-    from tqdm import tqdm
-
+    """Every run's traces, in run order; `workers` processes of the shared pool (default: one
+    per CPU, at most one per run; 1 runs in this process).  A progress bar goes to stderr."""
     workers = default_workers(len(runs)) if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     workers = min(workers, len(runs))
     results: dict[int, pd.DataFrame] = {}
-    bar = tqdm(
-        total=len(runs),
-        desc="history runs",
-        unit="run",
-        file=sys.stderr,
-        disable=not progress,
-        dynamic_ncols=True,
-    )
+    bar = progress_bar(len(runs), "run", progress, desc="history runs")
     try:
         if workers == 1:
             for run in runs:
                 results[run.index] = run_probes(setup, run)
                 bar.update(1)
         else:
-            context = multiprocessing.get_context("spawn")
-            with concurrent.futures.ProcessPoolExecutor(
-                max_workers=workers, mp_context=context
-            ) as pool:
+            with process_pool(workers) as pool:
                 futures = [pool.submit(_run_probes_job, (setup, run)) for run in runs]
                 try:
                     for future in concurrent.futures.as_completed(futures):

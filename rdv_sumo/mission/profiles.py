@@ -97,11 +97,10 @@ def make_and_write(
     out: pathlib.Path,
     runs: int = DEFAULT_RUNS,
     seed: int | None = None,
-    plot: bool = True,
     **options,
 ) -> History:
     """Make the scenario's history (seeded by `seed`, default the scenario's) and write it to
-    `out`, with its figure beside it (same name, .png) when `plot`."""
+    `out` (its figure is the caller's: `rdv_sumo.viz.history`)."""
     try:
         history = make_history(
             history_request(scenario),
@@ -112,12 +111,6 @@ def make_and_write(
     except HistoryError as err:
         raise ScenarioError(f"{scenario.source}: {err}") from None
     write_history(out, history)
-    if plot:
-        from rdv_sumo.viz.history import (
-            write_history_plot,  # figures are drawn by viz only
-        )
-
-        write_history_plot(out.with_suffix(".png"), history)
     return history
 
 

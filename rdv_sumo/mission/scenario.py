@@ -216,7 +216,7 @@ def read_toml(path: str | FsPath) -> dict[str, Any]:
     if not p.is_file():
         raise ScenarioError(
             f"scenario file {p} does not exist; give the path to a .toml file "
-            f"(see scenarios/ for examples)"
+            f"(`rdv-sumo scenarios` lists the shipped ones)"
         )
     try:
         with p.open("rb") as fh:

@@ -1,0 +1,699 @@
+"""`rdv-sumo report DIR`: outcome rates of a batch, per group, and the reference planner
+against each alternative.
+
+    rdv-sumo report DIR [--by KEY ...] [--reference KEY=VALUE | none] [--out DIR2] [--no-figures]
+
+Reads DIR/rows (the batch's Parquet rows) and DIR/sweep.json.  Groups are the sweep's
+parameters except the seed that take more than one value (or --by).  For each group it prints
+the success (rendezvous), abort and failure rates over the missions that ran, with Wilson 95 %
+intervals, the number of errors, the decision time (median and quartiles), ρ at the decision
+(median), the energy left at the end (median) and the lowest battery energy of any mission.
+
+With a reference (default planner.kind=risk_aware when the sweep varies the planner) a second
+table compares it with each other value of that key within every stratum of the other group
+keys: differences of the rates in percentage points (reference − alternative) with Newcombe's
+95 % interval, and, over the seeds both ran, how often only one of the two delivered.
+
+Writes into DIR/report (or --out): report.txt (the printed text), groups.csv, comparison.csv,
+rates_by_<key>.png (the rates against each grouping key) and rho_at_decision.png (ρ at the
+decision against the outcome, with the risk threshold).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from rdv_sumo.batch.rows import read_rows
+from rdv_sumo.outputs import atomic_path, canonical_json, write_figure
+
+OUTCOMES = ("rendezvous", "abort", "failure")
+LABELS = {"rendezvous": "success", "abort": "abort", "failure": "failure"}
+COLORS = {"rendezvous": "tab:green", "abort": "tab:orange", "failure": "tab:red"}
+DEFAULT_REFERENCE = ("planner.kind", "risk_aware")
+Z95 = 1.959963984540054
+_MISSING = "(base)"  # a case that does not set the key keeps the base scenario's value
+
+
+# ----------------------------------------------------------------------------------------------
+# Statistics
+# ----------------------------------------------------------------------------------------------
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a proportion k/n (NaNs when n = 0)."""
+    if n <= 0:
+        return math.nan, math.nan
+    p = k / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1.0 - p) / n + z * z / (4.0 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def newcombe_interval(
+    k1: int, n1: int, k2: int, n2: int, z: float = Z95
+) -> tuple[float, float, float]:
+    """p₁ − p₂ and its 95 % interval by Newcombe's hybrid score method (his method 10)."""
+    if n1 <= 0 or n2 <= 0:
+        return math.nan, math.nan, math.nan
+    p1, p2 = k1 / n1, k2 / n2
+    l1, u1 = wilson_interval(k1, n1, z)
+    l2, u2 = wilson_interval(k2, n2, z)
+    d = p1 - p2
+    lo = d - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2)
+    hi = d + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+    return d, max(-1.0, lo), min(1.0, hi)
+
+
+# ----------------------------------------------------------------------------------------------
+# Loading and grouping
+# ----------------------------------------------------------------------------------------------
+
+
+def load_results(out_dir: str | Path) -> tuple[pd.DataFrame, dict[str, Any] | None]:
+    """The rows of a batch directory and its sweep.json (None when there is none).
+
+    With a sweep.json only the rows of its tasks are returned (rows of an earlier definition of
+    the sweep stay on disk but are left out)."""
+
+    out = Path(out_dir)
+    meta = None
+    if (out / "sweep.json").is_file():
+        meta = json.loads((out / "sweep.json").read_text(encoding="utf-8"))
+    ids = [t["task_id"] for t in meta["tasks"]] if meta else None
+    return read_rows(out, ids), meta
+
+
+def _is_missing(value: Any) -> bool:
+    return value is None or (isinstance(value, float) and math.isnan(value)) or value is pd.NA
+
+
+def _value_order(rows: pd.DataFrame, meta: dict[str, Any] | None, key: str) -> list[Any]:
+    """The key's values in the order the sweep lists them (else the order of the rows)."""
+    order: list[Any] = []
+    source = (
+        [t["params"].get(key) for t in meta["tasks"]]
+        if meta and key != "seed"
+        else list(rows[key])
+        if key in rows
+        else []
+    )
+    for v in source:
+        v = _normalise(v)
+        if v not in order:
+            order.append(v)
+    for v in rows[key] if key in rows else []:
+        v = _normalise(v)
+        if v not in order:
+            order.append(v)
+    return order
+
+
+def _normalise(value: Any) -> Any:
+    """Row values and sweep.json values in one form (lists and tables as JSON text)."""
+    if _is_missing(value):
+        return None
+    if isinstance(value, (list, dict)):
+        return canonical_json(value)  # the rows' own form, so values match their groups
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def default_group_keys(rows: pd.DataFrame, meta: dict[str, Any] | None) -> list[str]:
+    """The swept parameters (not the seed) that take more than one value in the rows."""
+    if meta:
+        candidates = [k for k in meta.get("parameters", {}) if k != "seed"]
+    else:
+        candidates = ["scenario", "planner_kind"]
+    return [
+        k for k in candidates if k in rows and rows[k].map(_normalise).nunique(dropna=False) > 1
+    ]
+
+
+def _labels(rows: pd.DataFrame, key: str) -> dict[Any, str]:
+    """How a key's values are shown: base files by their stem (unless two share one)."""
+    values = [v for v in rows[key].map(_normalise).unique()]
+    if key == "base":
+        stems = {v: Path(str(v)).stem for v in values if v is not None}
+        if len(set(stems.values())) == len(stems):
+            return {v: stems.get(v, _MISSING) for v in values}
+    return {v: _fmt_value(v) for v in values}
+
+
+def _fmt_value(v: Any) -> str:
+    if v is None:
+        return _MISSING
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+@dataclass
+class Groups:
+    keys: list[str]
+    frames: list[tuple[tuple[Any, ...], pd.DataFrame]]  # (key values, rows), in sweep order
+
+
+def split_groups(
+    rows: pd.DataFrame, by: Sequence[str], meta: dict[str, Any] | None = None
+) -> Groups:
+    by = list(by)
+    if not by:
+        return Groups([], [((), rows)])
+    keyed = rows.assign(**{f"__k{i}": rows[k].map(_normalise) for i, k in enumerate(by)})
+    cols = [f"__k{i}" for i in range(len(by))]
+    orders = [_value_order(rows, meta, k) for k in by]
+    frames = []
+    for values, sub in keyed.groupby(cols, dropna=False, sort=False):
+        values = tuple(
+            None if _is_missing(v) else v
+            for v in (values if isinstance(values, tuple) else (values,))
+        )
+        frames.append((values, sub.drop(columns=cols)))
+    frames.sort(key=lambda f: tuple(o.index(v) if v in o else len(o) for o, v in zip(orders, f[0])))
+    return Groups(by, frames)
+
+
+# ----------------------------------------------------------------------------------------------
+# Tables
+# ----------------------------------------------------------------------------------------------
+
+
+def _outcome_counts(sub: pd.DataFrame) -> tuple[dict[str, int], int, int]:
+    outcome = sub["outcome"].fillna("error") if "outcome" in sub else pd.Series(dtype=object)
+    errors = int((outcome == "error").sum())
+    valid = int(len(sub) - errors)
+    return {o: int((outcome == o).sum()) for o in OUTCOMES}, valid, errors
+
+
+def _col(sub: pd.DataFrame, name: str) -> pd.Series:
+    if name not in sub:
+        return pd.Series(dtype=float)
+    return pd.to_numeric(sub[name], errors="coerce").dropna()
+
+
+def group_table(
+    rows: pd.DataFrame, by: Sequence[str], meta: dict[str, Any] | None = None
+) -> pd.DataFrame:
+    """One line per group: counts, rates with Wilson 95 % intervals, timings, energies."""
+    records = []
+    for values, sub in split_groups(rows, by, meta).frames:
+        counts, valid, errors = _outcome_counts(sub)
+        rec: dict[str, Any] = dict(zip(by, values))
+        rec.update(n=len(sub), ran=valid, errors=errors)
+        for o in OUTCOMES:
+            lo, hi = wilson_interval(counts[o], valid)
+            label = LABELS[o]
+            rec[f"{label}_k"] = counts[o]
+            rec[f"{label}_rate"] = counts[o] / valid if valid else math.nan
+            rec[f"{label}_lo"], rec[f"{label}_hi"] = lo, hi
+        ok = sub[sub["outcome"].fillna("error") != "error"] if "outcome" in sub else sub
+        t = _col(ok, "decision_time_s")
+        rec["decided"] = len(t)
+        rec["decision_time_median_s"] = float(t.median()) if len(t) else math.nan
+        rec["decision_time_q25_s"] = float(t.quantile(0.25)) if len(t) else math.nan
+        rec["decision_time_q75_s"] = float(t.quantile(0.75)) if len(t) else math.nan
+        rho = _col(ok, "rho_at_decision_J")
+        rec["rho_median_J"] = float(rho.median()) if len(rho) else math.nan
+        e_left = _col(ok, "energy_left_J")
+        rec["energy_left_median_J"] = float(e_left.median()) if len(e_left) else math.nan
+        e_min = _col(ok, "min_energy_J")
+        rec["energy_min_J"] = float(e_min.min()) if len(e_min) else math.nan
+        records.append(rec)
+    return pd.DataFrame.from_records(records)
+
+
+def comparison_table(
+    rows: pd.DataFrame,
+    key: str,
+    reference: Any,
+    strata: Sequence[str],
+    meta: dict[str, Any] | None = None,
+    pair_on: str = "seed",
+) -> pd.DataFrame:
+    """`key` = `reference` against every other value of `key`, within each stratum."""
+    records = []
+    ref_norm = _normalise(reference)
+    for values, sub in split_groups(rows, list(strata), meta).frames:
+        k = sub[key].map(_normalise)
+        ref = sub[k == ref_norm]
+        if ref.empty:
+            continue
+        ref_counts, ref_valid, _ = _outcome_counts(ref)
+        for alt_value in _value_order(sub, meta, key):
+            if alt_value == ref_norm or alt_value not in set(k):
+                continue
+            alt = sub[k == alt_value]
+            alt_counts, alt_valid, _ = _outcome_counts(alt)
+            rec: dict[str, Any] = dict(zip(strata, values))
+            rec.update(
+                {
+                    "reference": ref_norm,
+                    "alternative": alt_value,
+                    "n_reference": ref_valid,
+                    "n_alternative": alt_valid,
+                }
+            )
+            for o in OUTCOMES:
+                d, lo, hi = newcombe_interval(ref_counts[o], ref_valid, alt_counts[o], alt_valid)
+                label = LABELS[o]
+                rec[f"{label}_reference"] = ref_counts[o] / ref_valid if ref_valid else math.nan
+                rec[f"{label}_alternative"] = alt_counts[o] / alt_valid if alt_valid else math.nan
+                rec[f"{label}_diff"], rec[f"{label}_diff_lo"], rec[f"{label}_diff_hi"] = d, lo, hi
+            pairs = _pairs(ref, alt, pair_on)
+            rec["pairs"] = len(pairs)
+            rec["only_reference_succeeds"] = int((pairs["ok_ref"] & ~pairs["ok_alt"]).sum())
+            rec["only_alternative_succeeds"] = int((~pairs["ok_ref"] & pairs["ok_alt"]).sum())
+            rec["only_reference_fails"] = int((pairs["fail_ref"] & ~pairs["fail_alt"]).sum())
+            rec["only_alternative_fails"] = int((~pairs["fail_ref"] & pairs["fail_alt"]).sum())
+            records.append(rec)
+    return pd.DataFrame.from_records(records)
+
+
+def _pairs(ref: pd.DataFrame, alt: pd.DataFrame, on: str) -> pd.DataFrame:
+    def side(frame: pd.DataFrame) -> pd.DataFrame:
+        outcome = frame["outcome"].fillna("error")
+        frame = frame[outcome != "error"]
+        return pd.DataFrame(
+            {
+                on: frame[on].values,
+                "ok": (frame["outcome"] == "rendezvous").values,
+                "fail": (frame["outcome"] == "failure").values,
+            }
+        )
+
+    if on not in ref or on not in alt:
+        return pd.DataFrame(columns=[on, "ok_ref", "fail_ref", "ok_alt", "fail_alt"], dtype=bool)
+    a, b = side(ref), side(alt)
+    # several rows per seed (other swept keys outside the strata) pair in order
+    a["_i"], b["_i"] = a.groupby(on).cumcount(), b.groupby(on).cumcount()
+    return a.merge(b, on=[on, "_i"], suffixes=("_ref", "_alt"))
+
+
+# ----------------------------------------------------------------------------------------------
+# Text
+# ----------------------------------------------------------------------------------------------
+
+
+def _render(header: list[str], lines: list[list[str]], right: set[int]) -> str:
+    widths = [
+        max(len(h), *(len(r[i]) for r in lines)) if lines else len(h) for i, h in enumerate(header)
+    ]
+
+    def fmt(cells: list[str]) -> str:
+        return "  ".join(
+            c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths))
+        ).rstrip()
+
+    return "\n".join([fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in lines])
+
+
+def _pct(x: float) -> str:
+    return "—" if _is_missing(x) else f"{100 * x:.0f}"
+
+
+def _rate_cell(k: int, n: int, lo: float, hi: float) -> str:
+    if n == 0:
+        return "—"
+    return f"{k}/{n} {_pct(k / n)}% [{_pct(lo)}–{_pct(hi)}]"
+
+
+def _num(x: float, digits: int = 0) -> str:
+    return "—" if _is_missing(x) else f"{x:,.{digits}f}"
+
+
+def format_groups(table: pd.DataFrame, by: Sequence[str], labels: dict[str, dict[Any, str]]) -> str:
+    header = [
+        *by,
+        "n",
+        "success",
+        "abort",
+        "failure",
+        "errors",
+        "decision t (s)",
+        "ρ (J)",
+        "E left (J)",
+        "E min (J)",
+    ]
+    lines = []
+    for r in table.to_dict("records"):
+        cells = [labels[k].get(r[k], _fmt_value(r[k])) for k in by]
+        cells.append(str(r["n"]))
+        for o in OUTCOMES:
+            lab = LABELS[o]
+            cells.append(_rate_cell(r[f"{lab}_k"], r["ran"], r[f"{lab}_lo"], r[f"{lab}_hi"]))
+        cells.append(str(r["errors"]))
+        if r["decided"]:
+            cells.append(
+                f"{_num(r['decision_time_median_s'], 1)} "
+                f"({_num(r['decision_time_q25_s'], 1)}–{_num(r['decision_time_q75_s'], 1)})"
+            )
+        else:
+            cells.append("—")
+        cells += [_num(r["rho_median_J"]), _num(r["energy_left_median_J"]), _num(r["energy_min_J"])]
+        lines.append(cells)
+    n = len(by)
+    return _render(header, lines, right=set(range(n, n + 9)) - {n + 1, n + 2, n + 3})
+
+
+def _diff_cell(d: float, lo: float, hi: float) -> str:
+    if _is_missing(d):
+        return "—"
+    return f"{100 * d:+.0f} [{100 * lo:+.0f}, {100 * hi:+.0f}]"
+
+
+def format_comparison(
+    table: pd.DataFrame, strata: Sequence[str], labels: dict[str, dict[Any, str]], key: str
+) -> str:
+    header = [
+        *strata,
+        f"{key} vs",
+        "n",
+        "Δ success (pp)",
+        "Δ abort (pp)",
+        "Δ failure (pp)",
+        "delivered: only ref / only alt",
+        "failed: only ref / only alt",
+    ]
+    lines = []
+    for r in table.to_dict("records"):
+        cells = [labels[k].get(r[k], _fmt_value(r[k])) for k in strata]
+        cells.append(labels[key].get(r["alternative"], _fmt_value(r["alternative"])))
+        cells.append(f"{r['n_reference']}/{r['n_alternative']}")
+        for o in OUTCOMES:
+            lab = LABELS[o]
+            cells.append(_diff_cell(r[f"{lab}_diff"], r[f"{lab}_diff_lo"], r[f"{lab}_diff_hi"]))
+        cells.append(
+            f"{r['only_reference_succeeds']} / {r['only_alternative_succeeds']}  of {r['pairs']}"
+        )
+        cells.append(f"{r['only_reference_fails']} / {r['only_alternative_fails']}")
+        lines.append(cells)
+    return _render(header, lines, right=set())
+
+
+# ----------------------------------------------------------------------------------------------
+# Figures
+# ----------------------------------------------------------------------------------------------
+
+
+def _figure(ncols: int, width: float = 4.2, height: float = 3.4, sharey: bool = True) -> Any:
+    from matplotlib.figure import Figure  # no pyplot: no global state, Agg canvas
+
+    fig = Figure(figsize=(width * ncols, height), layout="constrained")
+    axes = fig.subplots(1, ncols, squeeze=False, sharey=sharey)[0]
+    return fig, axes
+
+
+def _facet_key(by: Sequence[str], exclude: str, rows: pd.DataFrame) -> str | None:
+    candidates = [
+        k for k in by if k != exclude and rows[k].map(_normalise).nunique(dropna=False) <= 6
+    ]
+    if "base" in candidates:
+        return "base"
+    return candidates[0] if candidates else None
+
+
+def rates_figure(
+    rows: pd.DataFrame,
+    key: str,
+    by: Sequence[str],
+    labels: dict[str, dict[Any, str]],
+    meta: dict[str, Any] | None = None,
+) -> Any:
+    """Success / abort / failure rates (Wilson 95 %) against one key, a panel per facet."""
+    facet = _facet_key(by, key, rows)
+    facets = split_groups(rows, [facet] if facet else [], meta).frames
+    fig, axes = _figure(len(facets), width=max(4.2, 0.9 * rows[key].nunique() + 1.5))
+    order = _value_order(rows, meta, key)
+    for ax, (fvalues, sub) in zip(axes, facets):
+        present = [v for v in order if v in set(sub[key].map(_normalise))]
+        x = np.arange(len(present))
+        width = 0.26
+        for j, o in enumerate(OUTCOMES):
+            rates, lows, highs = [], [], []
+            for v in present:
+                part = sub[sub[key].map(_normalise) == v]
+                counts, valid, _ = _outcome_counts(part)
+                lo, hi = wilson_interval(counts[o], valid)
+                p = counts[o] / valid if valid else math.nan
+                rates.append(p)
+                lows.append(max(0.0, p - lo) if valid else 0.0)
+                highs.append(max(0.0, hi - p) if valid else 0.0)
+            ax.bar(
+                x + (j - 1) * width,
+                rates,
+                width,
+                color=COLORS[o],
+                label=LABELS[o],
+                yerr=[lows, highs],
+                capsize=2,
+                error_kw={"lw": 0.8},
+            )
+        ax.set_xticks(
+            x,
+            [labels[key].get(v, _fmt_value(v)) for v in present],
+            rotation=30 if len(present) > 3 else 0,
+            ha="right" if len(present) > 3 else "center",
+        )
+        ax.set_ylim(0, 1.05)
+        ax.set_xlabel(key)
+        if facet:
+            ax.set_title(
+                f"{facet} = {labels[facet].get(fvalues[0], _fmt_value(fvalues[0]))}", fontsize=9
+            )
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("rate (95 % Wilson interval)")
+    _legend(fig, axes)
+    return fig
+
+
+def _legend(fig: Any, axes: Sequence[Any], order: Sequence[str] = ()) -> None:
+    """One legend above the panels, each label once, `order` first."""
+    found: dict[str, Any] = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            found.setdefault(label, handle)
+    seen = {k: found[k] for k in order if k in found}
+    seen.update({k: v for k, v in found.items() if k not in seen})
+    if seen:
+        fig.legend(
+            list(seen.values()),
+            list(seen),
+            loc="outside upper center",
+            ncols=min(len(seen), 6),
+            fontsize=8,
+            frameon=False,
+        )
+
+
+def _task_value(meta: dict[str, Any] | None, task: dict[str, Any], dotted: str) -> Any:
+    """A scenario value of one task (base table + overrides), or None."""
+    if not meta:
+        return None
+    if dotted in task.get("overrides", {}):
+        return task["overrides"][dotted]
+    node: Any = meta.get("bases", {}).get(task["params"].get("base"), {}).get("data", {})
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def rho_figure(
+    rows: pd.DataFrame,
+    by: Sequence[str],
+    color_key: str | None,
+    labels: dict[str, dict[Any, str]],
+    meta: dict[str, Any] | None = None,
+) -> Any:
+    """ρ at the decision against the outcome; a colour per value of `color_key`, a panel per
+    facet; the risk threshold as a dashed line where one value holds for the panel."""
+    facet = _facet_key(by, color_key or "", rows)
+    facets = split_groups(rows, [facet] if facet else [], meta).frames
+    fig, axes = _figure(len(facets), width=4.6, height=3.8, sharey=False)
+    colours = _value_order(rows, meta, color_key) if color_key else [None]
+    cmap = [
+        "tab:blue",
+        "tab:orange",
+        "tab:green",
+        "tab:red",
+        "tab:purple",
+        "tab:brown",
+        "tab:pink",
+        "tab:gray",
+        "tab:olive",
+        "tab:cyan",
+    ]
+    thresholds = {}
+    if meta:
+        for t in meta["tasks"]:
+            thresholds[t["task_id"]] = _task_value(meta, t, "risk.max_risk_J")
+    rng = np.random.default_rng(0)
+    cats = list(OUTCOMES)
+    for ax, (fvalues, sub) in zip(axes, facets):
+        sub = sub[sub["outcome"].isin(cats)]
+        n_col = max(1, len(colours))
+        width = 0.8 / n_col
+        for ci, cv in enumerate(colours):
+            part = sub if color_key is None else sub[sub[color_key].map(_normalise) == cv]
+            rho = pd.to_numeric(part["rho_at_decision_J"], errors="coerce")
+            ok = rho.notna()
+            if not ok.any():
+                continue
+            xs = np.array([cats.index(o) for o in part["outcome"][ok]], dtype=float)
+            xs += (ci - (n_col - 1) / 2) * width + rng.uniform(-0.35, 0.35, len(xs)) * width
+            label = labels[color_key].get(cv, _fmt_value(cv)) if color_key else None
+            ax.scatter(
+                xs,
+                rho[ok],
+                s=12,
+                alpha=0.75,
+                color=cmap[ci % len(cmap)],
+                label=label,
+                edgecolors="none",
+            )
+        values = {thresholds.get(t) for t in sub["task_id"]} - {None}
+        if len(values) == 1:
+            ax.axhline(values.pop(), color="k", ls="--", lw=1, label="threshold")
+        ax.set_xticks(range(len(cats)), cats)
+        ax.set_xlim(-0.6, len(cats) - 0.4)
+        ax.set_ylim(bottom=0.0)
+        ax.set_xlabel("outcome")
+        if facet:
+            ax.set_title(
+                f"{facet} = {labels[facet].get(fvalues[0], _fmt_value(fvalues[0]))}", fontsize=9
+            )
+        ax.grid(axis="y", alpha=0.3)
+        ax.set_ylabel("ρ at the decision (J)")
+    _legend(
+        fig, axes, [labels[color_key].get(v, _fmt_value(v)) for v in colours] if color_key else ()
+    )
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# The report
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Report:
+    text: str
+    groups: pd.DataFrame
+    comparison: pd.DataFrame | None
+    files: list[Path] = field(default_factory=list)
+
+
+def _safe_name(key: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_-]+", "_", key).strip("_") or "key"
+
+
+def parse_reference(text: str | None) -> tuple[str, Any] | None:
+    """ "planner.kind=risk_aware" -> ("planner.kind", "risk_aware"); numbers are parsed."""
+    if text is None:
+        return None
+    if "=" not in text:
+        raise ValueError(f"--reference must be KEY=VALUE (or none), got {text!r}")
+    key, value = text.split("=", 1)
+    try:
+        parsed: Any = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value
+    return key.strip(), parsed
+
+
+def build_report(
+    out_dir: str | Path,
+    by: Sequence[str] | None = None,
+    reference: tuple[str, Any] | None | str = "default",
+    figures: bool = True,
+    report_dir: str | Path | None = None,
+) -> Report:
+    """Tables (and figures) of a batch directory; writes them to report_dir (DIR/report)."""
+
+    out = Path(out_dir)
+    rows, meta = load_results(out)
+    if rows.empty:
+        raise FileNotFoundError(
+            f"no result rows in {out / 'rows'}; run `rdv-sumo batch SWEEP.toml --out {out}` first"
+        )
+    keys = list(by) if by else default_group_keys(rows, meta)
+    missing = [k for k in keys if k not in rows]
+    if missing:
+        raise KeyError(
+            f"--by {missing[0]!r} is not a column of the rows; columns are "
+            f"{', '.join(c for c in rows.columns)}"
+        )
+    labels = {k: _labels(rows, k) for k in {*keys, *rows.columns} if k in rows}
+
+    if reference == "default":
+        key, value = DEFAULT_REFERENCE
+        reference = (
+            (key, value) if key in keys and value in set(rows[key].map(_normalise)) else None
+        )
+    comparison = None
+    total = len(meta["tasks"]) if meta else len(rows)
+    title = meta["name"] if meta else out.name
+    parts = [f"{title}: {len(rows)} of {total} missions in {out}"]
+    parts.append(
+        "rates over the missions that ran (errors apart), 95 % Wilson intervals; "
+        "decision time: median (quartiles); ρ, E left: medians; E min: the lowest "
+        "battery energy of any mission"
+    )
+    groups = group_table(rows, keys, meta)
+    parts.append(format_groups(groups, keys, labels))
+    if reference is not None:
+        rkey, rvalue = reference
+        if rkey not in rows:
+            raise KeyError(f"--reference key {rkey!r} is not a column of the rows")
+        strata = [k for k in keys if k != rkey]
+        comparison = comparison_table(rows, rkey, rvalue, strata, meta)
+        if not comparison.empty:
+            ref_label = labels[rkey].get(_normalise(rvalue), _fmt_value(rvalue))
+            parts.append(
+                f"{rkey} = {ref_label} against each alternative: differences "
+                f"{ref_label} − alternative in percentage points [Newcombe 95 %]; "
+                "n = missions run (reference/alternative); same-seed pairs: "
+                "how often only one of the two delivered / failed"
+            )
+            parts.append(format_comparison(comparison, strata, labels, rkey))
+    text = "\n\n".join(parts) + "\n"
+
+    rdir = Path(report_dir) if report_dir else out / "report"
+    rdir.mkdir(parents=True, exist_ok=True)
+    files = []
+    with atomic_path(rdir / "report.txt") as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    files.append(rdir / "report.txt")
+    with atomic_path(rdir / "groups.csv") as tmp:
+        groups.to_csv(tmp, index=False)
+    files.append(rdir / "groups.csv")
+    if comparison is not None and not comparison.empty:
+        with atomic_path(rdir / "comparison.csv") as tmp:
+            comparison.to_csv(tmp, index=False)
+        files.append(rdir / "comparison.csv")
+    if figures:
+        figs: dict[str, Any] = {}
+        for key in keys or []:
+            figs[f"rates_by_{_safe_name(key)}.png"] = rates_figure(rows, key, keys, labels, meta)
+        if not keys:
+            figs["rates.png"] = rates_figure(
+                rows.assign(all="all"), "all", [], {**labels, "all": {"all": "all"}}, meta
+            )
+        color = reference[0] if reference is not None else (keys[0] if keys else None)
+        figs["rho_at_decision.png"] = rho_figure(rows, keys, color, labels, meta)
+        for name, fig in figs.items():
+            write_figure(rdir / name, fig)
+            files.append(rdir / name)
+    return Report(text, groups, comparison, files)

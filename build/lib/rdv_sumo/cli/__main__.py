@@ -1,0 +1,5 @@
+import sys
+
+from rdv_sumo.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,200 @@
+"""The rendezvous OCP of the paper (eq. ocp), written down once in CasADi.
+
+Four constant-velocity segments leave the UAS position x₀:
+  1. to the point of no return  x₁ = x₀ + v₁t₁
+  2. to the rendezvous          x₁ + v₂t₂ = p(E[θ_d(T_R)]),  T_R = t₁ + t₂
+  3. to the landing site        x₂ + v₃t₃ = S_L
+  4. from x₁ to the abort site  x₁ + v₄t₄ = S_A
+with ‖vᵢ‖ ≤ v_max, tᵢ ≥ t_c, t₁+t₂+t₃ ≤ t_max, t₁+t₄ ≤ t_max, E₁+E₂+E₃ ≤ E_r, E₁+E₄ ≤ E_r and
+cost  w_var·Var[θ_d(T_R)] + t₂ + t₃ − w_t₁·t₁ (+ a tiny w_abort·t₄ that makes the abort leg,
+which the text leaves free, unique).
+
+Decision variables (`DECISION`), parameters (`param_layout`), constraint rows (the problem's
+`rows`) and outputs (`OUTPUTS`) are named blocks (`rdv_sumo.core.layout`): nothing outside this
+module reads them by position.  The transcription (which solver, warm starts, the attempt
+ladder) is `rdv_sumo.core.planner`'s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from rdv_sumo.core.energy import segment_energy_J, straight_leg_energy_from_sq_J
+from rdv_sumo.core.layout import Layout
+from rdv_sumo.core.path import Path
+from rdv_sumo.core.regression import Psi
+from rdv_sumo.core.uas import UASConfig
+
+N_SEG = 4  # PNR, rendezvous, landing, abort
+
+# z = [v₁ v₂ v₃ v₄ (2 each, m/s), t₁ t₂ t₃ t₄ (s)]
+DECISION = Layout((("v", 2 * N_SEG), ("t", N_SEG)))
+# evaluate(z, p): the waypoints x₁..x₄ (m), E₁..E₄ (J), θ_R (m), Var (m²), the objective
+OUTPUTS = Layout(
+    (("waypoints", 2 * N_SEG), ("energies", N_SEG), ("theta_r", 1), ("var", 1), ("objective", 1))
+)
+
+
+def param_layout(dim: int) -> Layout:
+    """Everything that changes between solves, for a basis of `dim` functions: the UAS
+    position (m) and energy above the reserve (J), the car's measured θ₀ (m) and clock (s),
+    ψ at that clock, the posterior mean and covariance (row-major), S_L and S_A (m), the cost
+    weights and Var[θ₀] (m²)."""
+    return Layout(
+        (
+            ("x0", 2),
+            ("e_avail", 1),
+            ("theta0", 1),
+            ("car_t0", 1),
+            ("psi0", dim),
+            ("mu", dim),
+            ("sigma", dim * dim),
+            ("s_land", 2),
+            ("s_abort", 2),
+            ("w_var", 1),
+            ("w_t1", 1),
+            ("var0", 1),
+        )
+    )
+
+
+@dataclass(frozen=True)
+class Problem:
+    """The NLP as CasADi functions of (z, p), shared by every solver built from it.
+
+    rows: the constraint rows by name; lbg/ubg their bounds in that order; `evaluate` gives
+    the OUTPUTS."""
+
+    nlp: dict
+    params: Layout
+    rows: Layout
+    lbg: np.ndarray
+    ubg: np.ndarray
+    evaluate: ca.Function
+
+    @property
+    def abort_rows(self) -> np.ndarray:
+        """The rows that keep the abort path feasible (relaxed after the commit)."""
+        return np.r_[self.rows["abort_time"], self.rows["abort_energy"]]
+
+
+def build_problem(
+    horizon_s: float,
+    abort_time_weight: float,
+    robust: bool,
+    uas: UASConfig,
+    path: Path,
+    psi: Psi,
+    dim: int,
+    confidence_z: float = 1.96,
+) -> Problem:
+    """The one place the OCP is written down.
+
+    `robust` adds rows that make legs 2 and 3 fit the energy and the speed limit for a
+    rendezvous at either end of the confidence bound, θ_R ± z·√Var, not just at the mean.
+    """
+    z = ca.SX.sym("z", DECISION.size)
+    vz, tz = z[DECISION["v"]], z[DECISION["t"]]
+    v = [vz[2 * i : 2 * i + 2] for i in range(N_SEG)]
+    t = [tz[i] for i in range(N_SEG)]
+    params = param_layout(dim)
+    p, q = params.symbols()
+
+    t_r = t[0] + t[1]
+    psi_r = psi.cumulative_ca(q["car_t0"] + t_r) - q["psi0"]
+    theta_r = q["theta0"] + ca.dot(q["mu"], psi_r)
+    var = ca.dot(psi_r, ca.mtimes(ca.reshape(q["sigma"], dim, dim), psi_r)) + q["var0"]
+    rdv = path.position_ca(theta_r)
+
+    x1 = q["x0"] + v[0] * t[0]
+    x2 = x1 + v[1] * t[1]
+    x3 = x2 + v[2] * t[2]
+    x4 = x1 + v[3] * t[3]
+    masses = uas.segment_masses_kg
+    alpha = uas.hover_coeff_W_per_kg
+    energies = [segment_energy_J(ca.dot(v[i], v[i]), t[i], masses[i], alpha) for i in range(N_SEG)]
+    e_avail = q["e_avail"]
+    vmax2 = uas.max_speed_mps**2
+
+    # (name, expression, lower bound, upper bound), in row order
+    rows: list[tuple[str, ca.SX, np.ndarray, np.ndarray]] = [
+        ("rendezvous", x2 - rdv, np.zeros(2), np.zeros(2)),
+        ("landing", x3 - q["s_land"], np.zeros(2), np.zeros(2)),
+        ("abort_site", x4 - q["s_abort"], np.zeros(2), np.zeros(2)),
+        ("speed", ca.vertcat(*[ca.dot(vi, vi) for vi in v]), np.zeros(4), np.full(4, vmax2)),
+        ("mission_time", t[0] + t[1] + t[2], [-np.inf], [horizon_s]),
+        ("mission_energy", energies[0] + energies[1] + energies[2] - e_avail, [-np.inf], [0.0]),
+        ("abort_time", t[0] + t[3], [-np.inf], [horizon_s]),
+        ("abort_energy", energies[0] + energies[3] - e_avail, [-np.inf], [0.0]),
+    ]
+    if robust:
+        sd = ca.sqrt(var + 1e-9)  # the offset keeps the derivative finite at zero variance
+        g_robust = []
+        for sign in (-1.0, 1.0):
+            end = path.position_ca(theta_r + sign * confidence_z * sd)
+            d2 = ca.sumsqr(end - x1)
+            d3 = ca.sumsqr(q["s_land"] - end)
+            e2 = straight_leg_energy_from_sq_J(d2, t[1], masses[1], alpha)
+            e3 = straight_leg_energy_from_sq_J(d3, t[2], masses[2], alpha)
+            g_robust += [
+                energies[0] + e2 + e3 - e_avail,
+                d2 - vmax2 * t[1] ** 2,
+                d3 - vmax2 * t[2] ** 2,
+            ]
+        rows.append(("robust", ca.vertcat(*g_robust), np.full(6, -np.inf), np.zeros(6)))
+    row_layout = Layout(tuple((name, int(expr.numel())) for name, expr, _, _ in rows))
+    g = ca.vertcat(*(expr for _, expr, _, _ in rows))
+    lbg = np.concatenate([np.asarray(lo, dtype=float) for _, _, lo, _ in rows])
+    ubg = np.concatenate([np.asarray(hi, dtype=float) for _, _, _, hi in rows])
+    # The text's cost with named weights: Var in m², times in s.  The abort leg carries no cost
+    # in the text, so any feasible (v₄, t₄) would do and solvers return arbitrary ones; a tiny
+    # weight on t₄ makes it unique: the fastest way home that the energy allows.
+    f = q["w_var"] * var + t[1] + t[2] - q["w_t1"] * t[0] + abort_time_weight * t[3]
+    outputs = {
+        "waypoints": ca.vertcat(x1, x2, x3, x4),
+        "energies": ca.vertcat(*energies),
+        "theta_r": theta_r,
+        "var": var,
+        "objective": f,
+    }
+    evaluate = ca.Function("evaluate", [z, p], [ca.vertcat(*(outputs[n] for n in OUTPUTS.names))])
+    return Problem({"x": z, "p": p, "f": f, "g": g}, params, row_layout, lbg, ubg, evaluate)
+
+
+def make_solver(problem: Problem, solver: str, max_iterations: int = 100) -> ca.Function:
+    """sqpmethod+qrqp (fast, warm-startable) or Ipopt (the reference), silent either way."""
+    if solver == "sqp":
+        opts = {
+            "qpsol": "qrqp",
+            "qpsol_options": {
+                "print_iter": False,
+                "print_header": False,
+                "print_info": False,
+                "error_on_fail": False,
+            },
+            # The cost is linear in the durations, so the exact Hessian is singular: clip it.
+            "convexify_strategy": "eigen-clip",
+            "max_iter": max_iterations,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "print_time": False,
+            "error_on_fail": False,
+        }
+        return ca.nlpsol("rdv_sqp", "sqpmethod", problem.nlp, opts)
+    opts = {
+        "ipopt": {
+            "print_level": 0,
+            "tol": 1e-9,
+            "max_iter": max(max_iterations, 300),
+            "bound_relax_factor": 0.0,
+            "constr_viol_tol": 1e-9,
+            "sb": "yes",
+        },
+        "print_time": False,
+        "error_on_fail": False,
+    }
+    return ca.nlpsol("rdv_ipopt", "ipopt", problem.nlp, opts)

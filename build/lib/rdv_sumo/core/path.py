@@ -1,0 +1,140 @@
+"""The car's route p(θ): a map from the path parameter θ (m) to a point in the plane (m).
+
+Two forms: the paper's analytic straight road, and a polyline parameterised by arc length (what
+a SUMO route becomes).  Each evaluates in numpy for simulation and as a CasADi expression for the
+planner, so the planner and the world use one and the same geometry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import casadi as ca
+import numpy as np
+
+
+class Path(Protocol):
+    """A route parameterised by θ ∈ [0, length_m]."""
+
+    @property
+    def length_m(self) -> float: ...
+
+    def position(self, theta_m: np.ndarray | float) -> np.ndarray:
+        """p(θ), shape (..., 2), m."""
+
+    def tangent(self, theta_m: np.ndarray | float) -> np.ndarray:
+        """Unit tangent dp/dθ / ‖dp/dθ‖, shape (..., 2)."""
+
+    def position_ca(self, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        """p(θ) as a smooth CasADi expression (2×1)."""
+
+
+@dataclass(frozen=True)
+class LinePath:
+    """p(θ) = origin + θ·direction (m); the paper's road is origin (0, 0), direction (1, 1).
+
+    θ is not arc length unless ‖direction‖ = 1: the paper measures the car in θ-units.
+    """
+
+    origin_m: tuple[float, float] = (0.0, 0.0)
+    direction: tuple[float, float] = (1.0, 1.0)
+    length_m: float = 1000.0
+
+    def position(self, theta_m: np.ndarray | float) -> np.ndarray:
+        theta = np.asarray(theta_m, dtype=float)[..., None]
+        return np.asarray(self.origin_m) + theta * np.asarray(self.direction)
+
+    def tangent(self, theta_m: np.ndarray | float) -> np.ndarray:
+        d = np.asarray(self.direction, dtype=float)
+        shape = np.shape(theta_m) + (2,)
+        return np.broadcast_to(d / np.linalg.norm(d), shape).copy()
+
+    def position_ca(self, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        return ca.DM(self.origin_m) + theta * ca.DM(self.direction)
+
+
+@dataclass(frozen=True, eq=False)
+class PolylinePath:
+    """A polyline parameterised by arc length θ (m).
+
+    numpy evaluation is exact piecewise-linear interpolation.  The CasADi form is a cubic
+    B-spline through the polyline resampled every `spline_spacing_m`, so the planner sees a
+    twice-differentiable road that stays within a fraction of a metre of the polyline.
+    Outside [0, length_m] the end segments are extended linearly.
+    """
+
+    points_m: np.ndarray
+    spline_spacing_m: float = 5.0
+    _s: np.ndarray = field(init=False, repr=False)
+    _spline: ca.Function = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points_m, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+            raise ValueError("a polyline path needs at least two (x, y) points")
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        keep = np.concatenate([[True], seg > 1e-9])  # repeated points would make θ non-monotone
+        pts = pts[keep]
+        if len(pts) < 2:
+            raise ValueError("a polyline path needs two distinct points")
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        object.__setattr__(self, "points_m", pts)
+        object.__setattr__(self, "_s", s)
+        object.__setattr__(self, "_spline", self._build_spline())
+
+    @property
+    def length_m(self) -> float:
+        return float(self._s[-1])
+
+    @property
+    def arc_lengths_m(self) -> np.ndarray:
+        """θ at each polyline vertex (m)."""
+        return self._s
+
+    def _segment(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        idx = np.clip(np.searchsorted(self._s, theta, side="right") - 1, 0, len(self._s) - 2)
+        return idx, theta - self._s[idx]
+
+    def position(self, theta_m: np.ndarray | float) -> np.ndarray:
+        theta = np.asarray(theta_m, dtype=float)
+        idx, local = self._segment(theta)
+        p0, p1 = self.points_m[idx], self.points_m[idx + 1]
+        seg_len = (self._s[idx + 1] - self._s[idx])[..., None]
+        return p0 + (p1 - p0) * (local[..., None] / seg_len)
+
+    def tangent(self, theta_m: np.ndarray | float) -> np.ndarray:
+        idx, _ = self._segment(np.asarray(theta_m, dtype=float))
+        d = self.points_m[idx + 1] - self.points_m[idx]
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    def project(self, xy_m: np.ndarray) -> tuple[float, float]:
+        """Closest point on the polyline to `xy_m`: (θ (m), signed lateral offset (m), left > 0)."""
+        p = np.asarray(xy_m, dtype=float)
+        a, b = self.points_m[:-1], self.points_m[1:]
+        d = b - a
+        seg_len2 = np.einsum("ij,ij->i", d, d)
+        u = np.clip(np.einsum("ij,ij->i", p - a, d) / seg_len2, 0.0, 1.0)
+        foot = a + d * u[:, None]
+        dist = np.linalg.norm(foot - p, axis=1)
+        i = int(np.argmin(dist))
+        cross = d[i, 0] * (p[1] - a[i, 1]) - d[i, 1] * (p[0] - a[i, 0])
+        return float(self._s[i] + u[i] * np.sqrt(seg_len2[i])), float(np.copysign(dist[i], cross))
+
+    def _build_spline(self) -> ca.Function:
+        n = max(4, int(np.ceil(self.length_m / self.spline_spacing_m)) + 1)
+        grid = np.linspace(0.0, self.length_m, n)
+        xy = self.position(grid)
+        # Flattened column-major values as casadi.interpolant expects for vector outputs.
+        return ca.interpolant("road", "bspline", [grid], xy.ravel(order="C"))
+
+    def position_ca(self, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        # The spline is zero outside [0, L]; extend the end segments as numpy does, so a
+        # rendezvous predicted past the end of the route stays on its line.
+        p0, p1 = ca.DM(self.points_m[0]), ca.DM(self.points_m[-1])
+        d0, d1 = (ca.DM(self.tangent(0.0)), ca.DM(self.tangent(self.length_m)))
+        before = p0 + d0 * theta
+        after = p1 + d1 * (theta - self.length_m)
+        return ca.if_else(
+            theta < 0, before, ca.if_else(theta > self.length_m, after, self._spline(theta))
+        )

@@ -1,0 +1,377 @@
+"""The planner: the OCP (`rdv_sumo.core.ocp`) built once and re-solved warm every step.
+
+Everything that changes between steps (UAS state, car measurement, posterior) is a parameter, so
+the problem is built once.  After the decision to proceed the same problem is solved with
+t₁ = 0 and the abort rows relaxed ("commit" mode): only the bounds change, not the problem.
+Order of attempts per solve: the fast SQP warm-started from the last solution, Ipopt from the
+same point, Ipopt from a heuristic guess; every solution is checked against every row.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from rdv_sumo.core.ocp import (
+    DECISION,
+    N_SEG,
+    OUTPUTS,
+    Problem,
+    build_problem,
+    make_solver,
+)
+from rdv_sumo.core.path import Path
+from rdv_sumo.core.regression import Posterior, Psi
+from rdv_sumo.core.uas import UASConfig
+from rdv_sumo.core.variants import VARIANTS, PlannerKind, PlannerVariant
+
+SolverName = Literal["sqp", "ipopt"]
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """OCP settings (s for times).  `kind` selects the planner variant (`VARIANTS`)."""
+
+    kind: PlannerKind = "risk_aware"
+    horizon_s: float = 200.0
+    dwell_time_s: float = 1.0
+    decision_time_s: float = 5.0
+    variance_weight: float = 1.0
+    decision_time_weight: float = 1.0
+    solver: SolverName = "sqp"
+    max_iterations: int = 100
+    abort_time_weight: float = 1e-3
+
+    __optional__ = ("abort_time_weight",)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.dwell_time_s <= self.horizon_s / 3:
+            raise ValueError(
+                "dwell_time_s must lie in (0, horizon_s / 3]: legs 1–3 each take "
+                "at least t_c within the horizon"
+            )
+        if self.decision_time_s < self.dwell_time_s:
+            raise ValueError("decision_time_s (ε) must be at least dwell_time_s (t_c)")
+        if self.variance_weight < 0:
+            raise ValueError("variance_weight must be >= 0")
+        if self.decision_time_weight < 0:
+            raise ValueError("decision_time_weight must be >= 0")
+        if not 0 <= self.abort_time_weight <= 0.1:
+            raise ValueError(
+                "abort_time_weight must lie in [0, 0.1]: it only picks among equal plans"
+            )
+        if self.max_iterations < 1:
+            raise ValueError("max_iterations must be at least 1")
+
+    @property
+    def variant(self) -> PlannerVariant:
+        """What this kind switches on and off (`rdv_sumo.core.variants`)."""
+        return VARIANTS[self.kind]
+
+
+@dataclass(frozen=True)
+class PlanInputs:
+    """What the planner needs to know now (m, s, J)."""
+
+    uas_xy_m: tuple[float, float]
+    energy_available_J: float  # remaining energy minus the reserve
+    theta0_m: float  # measured car position along the route
+    car_time_s: float  # car's time since the start of the profile
+    posterior: Posterior
+    theta0_var_m2: float = 0.0  # variance of θ₀ itself (position measurement noise)
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A solved OCP.  Rows of the (4, ·) arrays are the PNR, RDV, landing and abort segments."""
+
+    ok: bool
+    status: str
+    start_m: np.ndarray  # x₀, (2,)
+    waypoints_m: np.ndarray  # segment end points, (4, 2)
+    velocities_mps: np.ndarray  # (4, 2)
+    durations_s: np.ndarray  # (4,)
+    energies_J: np.ndarray  # (4,)
+    rendezvous_theta_m: float  # E[θ_d(T_R)]
+    rendezvous_var_m2: float  # Var[θ_d(T_R)]
+    objective: float
+    solve_time_s: float
+    iterations: int
+    committed: bool = False
+
+    @property
+    def decision_time_s(self) -> float:
+        return float(self.durations_s[0])
+
+    @property
+    def rendezvous_time_s(self) -> float:
+        """T_R = t₁ + t₂, from now (s)."""
+        return float(self.durations_s[0] + self.durations_s[1])
+
+    @property
+    def mission_energy_J(self) -> float:
+        return float(self.energies_J[:3].sum())
+
+
+class RendezvousPlanner:
+    """Builds the OCP once; `solve()` warm-starts from the previous solution."""
+
+    def __init__(
+        self,
+        config: PlannerConfig,
+        uas: UASConfig,
+        path: Path,
+        psi: Psi,
+        basis_dim: int,
+        confidence_z: float = 1.96,
+    ) -> None:
+        self.config = config
+        self.uas = uas
+        self.path = path
+        self.psi = psi
+        self.dim = basis_dim
+        self.confidence_z = confidence_z
+        self._variance_weight = config.variance_weight if config.variant.variance_cost else 0.0
+        self.problem = build_problem(
+            config.horizon_s,
+            config.abort_time_weight,
+            config.variant.robust_rows,
+            uas,
+            path,
+            psi,
+            basis_dim,
+            confidence_z,
+        )
+        self._solver = make_solver(self.problem, config.solver, config.max_iterations)
+        self._reference = (
+            self._solver
+            if config.solver == "ipopt"
+            else make_solver(self.problem, "ipopt", config.max_iterations)
+        )
+        self._bounds = {flag: self._make_bounds(flag) for flag in (False, True)}
+        # The same bounds every solve: convert them to CasADi once, not on every call.
+        self._bounds_dm = {
+            flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}
+            for flag, b in self._bounds.items()
+        }
+        self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._warm_committed = False
+        self._warm_time_s = 0.0
+        self._warm_source = ""
+
+    # -- parameters -------------------------------------------------------------------------
+    def parameters(self, inputs: PlanInputs) -> np.ndarray:
+        """The parameter vector p of the OCP for these inputs."""
+        post = inputs.posterior
+        return self.problem.params.pack(
+            x0=inputs.uas_xy_m,
+            e_avail=inputs.energy_available_J,
+            theta0=inputs.theta0_m,
+            car_t0=inputs.car_time_s,
+            psi0=self.psi.cumulative(inputs.car_time_s)[0],
+            mu=post.mean,
+            sigma=post.cov,
+            s_land=self.uas.landing_m,
+            s_abort=self.uas.abort_m,
+            w_var=self._variance_weight,
+            w_t1=self.config.decision_time_weight,
+            var0=inputs.theta0_var_m2,
+        )
+
+    def bounds(self, committed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Box bounds on z and constraint bounds; commit mode pins t₁ = 0, v₁ = 0."""
+        return self._bounds[committed][:4]
+
+    def _make_bounds(self, committed: bool) -> tuple[np.ndarray, ...]:
+        """(lbx, ubx, lbg, ubg, lo, hi): lo/hi are the stacked bounds widened by the
+        feasibility tolerance, so checking a solution is two vector comparisons."""
+        c, vmax = self.config, self.uas.max_speed_mps
+        lbx = DECISION.pack(v=np.full(2 * N_SEG, -vmax), t=np.full(N_SEG, c.dwell_time_s))
+        ubx = DECISION.pack(v=np.full(2 * N_SEG, vmax), t=np.full(N_SEG, c.horizon_s))
+        lbg, ubg = self.problem.lbg.copy(), self.problem.ubg.copy()
+        if committed:
+            pinned = [DECISION.index("v", 0), DECISION.index("v", 1), DECISION.index("t", 0)]
+            lbx[pinned] = 0.0
+            ubx[pinned] = 0.0
+            ubg[self.problem.abort_rows] = np.inf
+        lo, hi = np.concatenate([lbx, lbg]), np.concatenate([ubx, ubg])
+        return lbx, ubx, lbg, ubg, lo - _slack(lo), hi + _slack(hi)
+
+    # -- initial guess ----------------------------------------------------------------------
+    def initial_guess(self, inputs: PlanInputs, committed: bool = False) -> np.ndarray:
+        """A feasible-looking start: meet the predicted car at the earliest comfortable time."""
+        c, u = self.config, self.uas
+        x0 = np.asarray(inputs.uas_xy_m, dtype=float)
+        t_grid = np.arange(2 * c.dwell_time_s, c.horizon_s, 1.0)
+        psi_g = self.psi.cumulative(inputs.car_time_s + t_grid) - self.psi.cumulative(
+            inputs.car_time_s
+        )
+        rdv = self.path.position(inputs.theta0_m + psi_g @ inputs.posterior.mean)
+        reach = np.hypot(*(rdv - x0).T) / t_grid
+        ok = np.nonzero(reach <= 0.6 * u.max_speed_mps)[0]
+        k = int(ok[0]) if len(ok) else len(t_grid) - 1
+        t_r, x_r = float(t_grid[k]), rdv[k]
+        frac = 0.0 if committed else 0.3
+        t1 = max(frac * t_r, c.dwell_time_s) if not committed else 0.0
+        x1 = x0 + (x_r - x0) * frac
+        t2 = max(t_r - t1, c.dwell_time_s)
+        cruise = 0.8 * u.max_speed_mps
+        t3 = max(np.hypot(*(np.asarray(u.landing_m) - x_r)) / cruise, c.dwell_time_s)
+        t4 = max(np.hypot(*(np.asarray(u.abort_m) - x1)) / cruise, c.dwell_time_s)
+        v1 = (x1 - x0) / t1 if t1 > 0 else np.zeros(2)
+        v2 = (x_r - x1) / t2
+        v3 = (np.asarray(u.landing_m) - x_r) / t3
+        v4 = (np.asarray(u.abort_m) - x1) / t4
+        return DECISION.pack(v=np.concatenate([v1, v2, v3, v4]), t=[t1, t2, t3, t4])
+
+    # -- solve ------------------------------------------------------------------------------
+    def solve(self, inputs: PlanInputs, committed: bool = False, warm: bool = True) -> Plan:
+        """Solve for the current inputs.
+
+        Order of attempts: the fast solver warm-started from the last solution; then Ipopt from
+        the same point; then Ipopt from the heuristic guess.  The first feasible one is taken;
+        if none is, the returned plan has ok=False and the caller must not fly it.
+        """
+        p = self.parameters(inputs)
+        bounds = dict(p=p, **self._bounds_dm[committed])
+        have_warm = warm and self._warm is not None and self._warm_committed == committed
+        attempts: list[tuple[str, dict | None]] = []
+        if have_warm:
+            assert self._warm is not None
+            z_shifted = self._shifted_warm_start(inputs.car_time_s - self._warm_time_s, committed)
+            if self.config.solver == "sqp":
+                start = dict(x0=z_shifted)
+                # Ipopt's multipliers mislead the SQP line search (seen as stalls); only the
+                # SQP's own are worth reusing.
+                if self._warm_source == "sqp":
+                    start.update(lam_x0=self._warm[1], lam_g0=self._warm[2])
+                attempts.append(("sqp", start))
+            attempts.append(("ipopt", {"x0": z_shifted}))
+        attempts.append(("ipopt", None))  # None: the heuristic guess, made only if needed
+        elapsed, plan = 0.0, None
+        for name, start in attempts:
+            solver = self._solver if name == "sqp" else self._reference
+            t_start = time.perf_counter()
+            if start is None:
+                start = {"x0": self.initial_guess(inputs, committed)}
+            try:
+                sol = solver(**bounds, **start)
+                stats = solver.stats()
+            except RuntimeError:
+                # CasADi raises from deep inside on some failed QPs; that is a failed attempt.
+                elapsed += time.perf_counter() - t_start
+                continue
+            elapsed += time.perf_counter() - t_start
+            z = sol["x"].full().ravel()
+            plan = self._plan_from(name, z, sol, stats, elapsed, committed, bounds)
+            if plan.ok:
+                self._warm = (z, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
+                self._warm_committed = committed
+                self._warm_time_s = inputs.car_time_s
+                self._warm_source = name
+                break
+        if plan is None:  # every attempt raised
+            plan = self._failed_plan(inputs, committed, elapsed)
+        return plan
+
+    def _failed_plan(self, inputs: PlanInputs, committed: bool, elapsed: float) -> Plan:
+        z = self.initial_guess(inputs, committed)
+        return plan_from_solution(
+            self.problem, z, self.parameters(inputs), False, "solver raised", elapsed, 0, committed
+        )
+
+    def reset(self) -> None:
+        """Forget the warm start (the next solve starts from the heuristic guess)."""
+        self._warm = None
+        self._warm_source = ""
+
+    def _shifted_warm_start(self, elapsed_s: float, committed: bool) -> np.ndarray:
+        """The last solution moved forward by the time since it was computed (the usual MPC
+        shift): the segment being flown is that much shorter, the rest is unchanged."""
+        assert self._warm is not None
+        z = self._warm[0].copy()
+        k = DECISION.index("t", 1 if committed else 0)  # t₂ after the commit, t₁ before
+        z[k] = max(z[k] - elapsed_s, self.config.dwell_time_s)
+        return z
+
+    def _plan_from(
+        self,
+        name: str,
+        z: np.ndarray,
+        sol: dict,
+        stats: dict,
+        elapsed: float,
+        committed: bool,
+        bounds: dict,
+    ) -> Plan:
+        x = np.concatenate([z, sol["g"].full().ravel()])
+        lo, hi = self._bounds[committed][4:]
+        # Trust no solver's word alone: the solution must satisfy every row (NaN fails too).
+        ok = bool(stats.get("success", False)) and bool(np.all(x >= lo) and np.all(x <= hi))
+        status = f"{name}:{stats.get('return_status', '')}"
+        return plan_from_solution(
+            self.problem,
+            z,
+            bounds["p"],
+            ok,
+            status,
+            elapsed,
+            int(stats.get("iter_count", 0)),
+            committed,
+        )
+
+
+_FEAS_TOL = 1e-6
+
+
+def _slack(bound: np.ndarray, tol: float = _FEAS_TOL) -> np.ndarray:
+    """Feasibility tolerance for each bound: absolute below 1, relative above."""
+    return tol * np.maximum(1.0, np.abs(np.where(np.isfinite(bound), bound, 0.0)))
+
+
+def constraints_hold(z: np.ndarray, g: np.ndarray, bounds: dict, tol: float = _FEAS_TOL) -> bool:
+    """Every bound and constraint holds to `tol`, relative to bounds above 1 (and no NaN)."""
+    x = np.concatenate([z, g])
+    lo = np.concatenate([bounds["lbx"], bounds["lbg"]])
+    hi = np.concatenate([bounds["ubx"], bounds["ubg"]])
+    return bool(np.all(x >= lo - _slack(lo, tol)) and np.all(x <= hi + _slack(hi, tol)))
+
+
+def plan_from_solution(
+    problem: Problem,
+    z: np.ndarray,
+    p: np.ndarray,
+    ok: bool,
+    status: str,
+    elapsed: float,
+    iterations: int,
+    committed: bool,
+) -> Plan:
+    """A Plan from decision variables z and parameters p."""
+    # One stacked output: a single DM → numpy conversion is most of the cost of this call.
+    out = OUTPUTS.unpack(problem.evaluate(z, p).full().ravel())
+    zs = DECISION.unpack(z)
+    arrays = [
+        np.array(p[problem.params["x0"]]),
+        out["waypoints"].reshape(N_SEG, 2),
+        zs["v"].reshape(N_SEG, 2).copy(),
+        zs["t"].copy(),
+        out["energies"].copy(),
+    ]
+    for a in arrays:
+        a.flags.writeable = False
+    return Plan(
+        ok,
+        status,
+        *arrays,
+        float(out["theta_r"][0]),
+        float(out["var"][0]),
+        float(out["objective"][0]),
+        elapsed,
+        iterations,
+        committed,
+    )

@@ -1,0 +1,133 @@
+"""Building a mission from a validated scenario, and running it: the world from the registry,
+the profile, the prior, ψ and the planner, each made once."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from rdv_sumo.core.planner import RendezvousPlanner
+from rdv_sumo.core.profile import HistoricalProfile, LinearDecayProfile
+from rdv_sumo.core.regression import (
+    BayesianLinearRegression,
+    Posterior,
+    make_psi,
+    profile_weights,
+)
+from rdv_sumo.core.uas import UASConfig
+from rdv_sumo.errors import UserError
+from rdv_sumo.mission.loop import Mission, MissionResult
+from rdv_sumo.mission.profiles import prior_for_mission, profile_for_mission
+from rdv_sumo.mission.records import MissionSummary
+from rdv_sumo.mission.scenario import Scenario
+from rdv_sumo.worlds.base import World, WorldError
+from rdv_sumo.worlds.registry import WORLDS
+
+
+def make_world(
+    scenario: Scenario, seed: int, gui: bool = False, profile: HistoricalProfile | None = None
+) -> World:
+    """The scenario's world (its registry entry), seeded; `profile` overrides the paper's
+    linear-decay profile for a world that draws its car from one."""
+    h = scenario.history
+    if profile is None and h.kind == "linear_decay":
+        profile = LinearDecayProfile(h.initial_speed_mps, h.decay_time_s)
+    return WORLDS[scenario.world].make(
+        scenario.world_config,
+        seed,
+        scenario.mission.time_step_s,
+        scenario.measurement,
+        profile,
+        gui,
+    )
+
+
+def resolve_uas(scenario: Scenario, world: World) -> UASConfig:
+    """UAS positions in the world's metres, lon/lat converted; reject a start off the map."""
+    uas = scenario.uas
+    if scenario.uas_lonlat:
+        to_xy = getattr(world, "lonlat_to_xy", None)
+        if to_xy is None:
+            raise WorldError(
+                f"{scenario.source} [uas]: this world has no geo-reference; "
+                f"give start_m/landing_m/abort_m in metres"
+            )
+        uas = dataclasses.replace(uas, **{k: tuple(to_xy(*ll)) for k, ll in scenario.uas_lonlat})
+    bounds = getattr(world, "bounds_m", None)
+    if bounds is not None:
+        xmin, ymin, xmax, ymax = bounds
+        for name in ("start_m", "landing_m", "abort_m"):
+            x, y = getattr(uas, name)
+            if not (xmin <= x <= xmax and ymin <= y <= ymax):
+                raise WorldError(
+                    f"{scenario.source} [uas]: {name} = ({x:.1f}, {y:.1f}) lies outside the "
+                    f"network bounds x ∈ [{xmin:.0f}, {xmax:.0f}], y ∈ [{ymin:.0f}, {ymax:.0f}]; "
+                    f"move it onto the map"
+                )
+    return uas
+
+
+def load_profile(scenario: Scenario, world: World) -> HistoricalProfile:
+    h = scenario.history
+    if h.kind == "linear_decay":
+        return LinearDecayProfile(h.initial_speed_mps, h.decay_time_s)
+    if h.kind == "speed_limits":
+        return world.default_profile()
+    return profile_for_mission(scenario, world)
+
+
+def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) -> Mission:
+    """Everything below the world, wired once (the planner is built here, once)."""
+    uas = resolve_uas(scenario, world)
+    m = scenario.mission
+    basis = scenario.regression.make_basis()
+    if scenario.planner.variant.profile_prior:
+        # No learning: predict with the historical profile itself, and no weight uncertainty.
+        speeds = np.asarray(profile.mean(np.arange(0.0, m.max_duration_s, m.time_step_s)))
+        w_h = profile_weights(basis, np.linspace(speeds.min() - 1.0, speeds.max() + 1.0, 50))
+        prior = Posterior(w_h, 1e-9 * np.eye(basis.dim), 0)
+    elif scenario.regression.prior_source == "history":
+        prior = prior_for_mission(scenario, world, basis)
+    else:
+        prior = scenario.regression.prior()
+    regression = BayesianLinearRegression(basis, prior, scenario.measurement.speed_noise_std_mps)
+    # ψ must cover every time a plan may query: warm-up, the whole mission and a horizon.
+    horizon = m.warmup_steps * m.time_step_s + m.max_duration_s + scenario.planner.horizon_s + 60.0
+    psi = make_psi(basis, profile, horizon, m.time_step_s)
+    planner = RendezvousPlanner(
+        scenario.planner, uas, world.path, psi, basis.dim, scenario.risk.confidence_z
+    )
+    return Mission(
+        world,
+        planner,
+        regression,
+        profile,
+        uas,
+        scenario.risk,
+        m,
+        theta_var_m2=scenario.measurement.position_noise_std_m**2,
+    )
+
+
+def run_scenario(scenario: Scenario, seed: int | None = None, gui: bool = False) -> MissionResult:
+    """Build the world and the mission, fly it, close the world.
+
+    A scenario that cannot be built or run (a bad edge id, a route that does not connect, a
+    start off the map, a missing profile) gives outcome "error" with the reason: no traceback.
+    """
+    seed = scenario.seed if seed is None else seed
+    head = dict(scenario=scenario.name, seed=seed, planner_kind=scenario.planner.kind)
+    world: World | None = None
+    try:
+        world = make_world(scenario, seed, gui)
+        profile = load_profile(scenario, world)
+        result = build_mission(scenario, world, profile).run()
+        report = world.summary()
+    except UserError as err:
+        return MissionResult(MissionSummary(outcome="error", reason=str(err), **head))
+    finally:
+        if world is not None:
+            world.close()
+    result.record = dataclasses.replace(result.record, world_report=report, **head)
+    return result

@@ -1,0 +1,467 @@
+"""Algorithm 1 of the paper and the flight to the end.
+
+    while t₁ > ε:  regress → plan → fly v₁ for one step → step the world → measure
+    decide once:   proceed iff ρ ≤ E_risk^max and the worst case fits the energy left
+    then:          proceed → re-plan the rendezvous each step until captured, drop, land at S_L
+                   abort   → fly the last plan's abort path (PNR, then S_A)
+
+The mission sees the car only through the `World` protocol and never asks which world runs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from rdv_sumo.core.energy import (
+    fastest_speed_within_mps,
+    least_leg_energy_J,
+    segment_energy_J,
+)
+from rdv_sumo.core.planner import Plan, PlanInputs, RendezvousPlanner
+from rdv_sumo.core.profile import HistoricalProfile
+from rdv_sumo.core.pursuit import intercept_velocity
+from rdv_sumo.core.regression import BayesianLinearRegression, Posterior
+from rdv_sumo.core.risk import RISK_MEASURES, Decision, RiskConfig, decide
+from rdv_sumo.core.uas import UAS, UASConfig
+from rdv_sumo.mission.records import MissionSummary, Outcome, StepRecord, finite_or_none
+from rdv_sumo.worlds.base import Observation, World
+
+Phase = Literal["deciding", "pursuing", "committed", "landing", "aborting", "done"]
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Loop settings: T_s and durations in s, distances in m."""
+
+    time_step_s: float = 1.0
+    warmup_steps: int = 30
+    capture_radius_m: float = 5.0
+    max_duration_s: float = 600.0
+    landing_tolerance_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.time_step_s <= 0 or self.max_duration_s <= 0:
+            raise ValueError("time_step_s and max_duration_s must be positive")
+        if self.warmup_steps < 0:
+            raise ValueError("warmup_steps must be non-negative")
+        if self.capture_radius_m <= 0 or self.landing_tolerance_m <= 0:
+            raise ValueError("capture_radius_m and landing_tolerance_m must be positive")
+
+
+@dataclass
+class _Leg:
+    """A straight flight at constant velocity (m/s) for a duration (s)."""
+
+    velocity_mps: np.ndarray
+    duration_s: float
+
+
+@dataclass
+class _State:
+    """What the loop carries from step to step."""
+
+    phase: Phase
+    world_t0: float
+    decision: Decision | None = None
+    decision_time: float | None = None
+    outcome: Outcome | None = None  # set when the loop ends
+    reason: str = ""
+    last_plan: Plan | None = None  # the last feasible plan before the decision
+    flown_since_plan: float = 0.0  # s of its leg 1 flown since
+    commit_plan: Plan | None = None  # the last feasible plan after proceeding
+    commit_time: float = 0.0  # s, when it was made
+    legs: list[_Leg] = field(default_factory=list)  # the abort path being flown
+    pursuit_velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    capture_time: float | None = None
+    posterior_at_decision: Posterior | None = None
+    safety_violations: int = 0
+
+    def abort(
+        self, t: float, reason: str, legs: list[_Leg], decision: Decision | None = None
+    ) -> None:
+        self.phase, self.reason, self.legs, self.decision_time = "aborting", reason, legs, t
+        self.decision = decision or Decision("abort", math.nan, math.nan, reason)
+
+
+@dataclass
+class MissionResult:
+    """record: the summary (summary.json); log: one record per step; samples: the
+    (θ̇_h, θ̇_meas) pairs learned from (m/s); posteriors: at the decision and at the end."""
+
+    record: MissionSummary
+    log: list[StepRecord] = field(default_factory=list)
+    samples: list[tuple[float, float]] = field(default_factory=list)
+    posteriors: dict[str, Posterior] = field(default_factory=dict)
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        """The summary.json entries."""
+        return self.record.to_dict()
+
+
+class Mission:
+    """One rendezvous attempt.  Build it with all parts; `run()` returns summary and log."""
+
+    def __init__(
+        self,
+        world: World,
+        planner: RendezvousPlanner,
+        regression: BayesianLinearRegression,
+        profile: HistoricalProfile,
+        uas_config: UASConfig,
+        risk_config: RiskConfig,
+        config: MissionConfig,
+        theta_var_m2: float = 0.0,
+    ) -> None:
+        self.world = world
+        self.planner = planner
+        self.regression = regression
+        self.profile = profile
+        self.uas_config = uas_config
+        self.risk = risk_config
+        self.config = config
+        self.theta_var_m2 = theta_var_m2
+        self.uas = UAS.at_start(uas_config)
+        self.samples: list[tuple[float, float]] = []
+
+    # -- measurements -----------------------------------------------------------------------
+    def _learn(self, obs: Observation) -> None:
+        if self.planner.config.variant.learns and obs.car_active:
+            h = float(self.profile.mean(obs.car_time_s))
+            self.regression.update(h, obs.theta_dot_meas_mps)
+            self.samples.append((h, obs.theta_dot_meas_mps))
+
+    def _inputs(self, obs: Observation) -> PlanInputs:
+        return PlanInputs(
+            uas_xy_m=(float(self.uas.position_m[0]), float(self.uas.position_m[1])),
+            energy_available_J=self.uas.energy_above_reserve_J,
+            theta0_m=obs.theta_meas_m,
+            car_time_s=obs.car_time_s,
+            posterior=self.regression.posterior,
+            theta0_var_m2=self.theta_var_m2,
+        )
+
+    # -- flying -----------------------------------------------------------------------------
+    def _fly_legs(self, legs: list[_Leg], duration_s: float) -> None:
+        """Consume `duration_s` of a leg queue, in place; hover once it is empty."""
+        left = duration_s
+        while left > 1e-12 and legs:
+            leg = legs[0]
+            dt = min(left, leg.duration_s)
+            self.uas.fly(leg.velocity_mps, dt)
+            leg.duration_s -= dt
+            left -= dt
+            if leg.duration_s <= 1e-12:
+                legs.pop(0)
+        if left > 1e-12:
+            self.uas.fly(np.zeros(2), left)
+
+    def _fly_home(self, target_m: np.ndarray, duration_s: float) -> bool:
+        """Fly towards `target_m` as fast as the energy left allows; True once there."""
+        dist = float(np.hypot(*(target_m - self.uas.position_m)))
+        if dist <= self.config.landing_tolerance_m:
+            return True
+        speed = fastest_speed_within_mps(
+            dist,
+            self.uas.energy_above_reserve_J,
+            self.uas.mass_kg,
+            self.uas_config.hover_coeff_W_per_kg,
+            self.uas_config.max_speed_mps,
+        )
+        self.uas.fly_towards(target_m, speed, duration_s)
+        return float(np.hypot(*(target_m - self.uas.position_m))) <= self.config.landing_tolerance_m
+
+    def _pursuit_command(self, obs: Observation) -> np.ndarray | None:
+        """Constant-bearing velocity against the car's measured velocity, or None when one
+        more step of it would leave too little energy to fly back to S_A."""
+        ts, u = self.config.time_step_s, self.uas_config
+        path = self.world.path
+        theta, speed = obs.theta_meas_m, obs.theta_dot_meas_mps
+        car_velocity = (path.position(theta + speed * ts) - path.position(theta)) / ts
+        v, _ = intercept_velocity(
+            self.uas.position_m,
+            np.asarray(obs.car_xy_m, dtype=float),
+            car_velocity,
+            u.max_speed_mps,
+        )
+        after = self.uas.position_m + v * ts
+        step_J = float(segment_energy_J(v @ v, ts, self.uas.mass_kg, u.hover_coeff_W_per_kg))
+        home_J = least_leg_energy_J(
+            float(np.hypot(*(np.asarray(u.abort_m) - after))),
+            self.uas.mass_kg,
+            u.hover_coeff_W_per_kg,
+            u.max_speed_mps,
+            self.planner.config.horizon_s,
+        )
+        if step_J + home_J > self.uas.energy_above_reserve_J:
+            return None
+        return v
+
+    @staticmethod
+    def _abort_legs(plan: Plan, flown_s: float) -> list[_Leg]:
+        """The plan's abort path (to the PNR, then to S_A) less what has been flown of leg 1."""
+        t1_left = max(plan.durations_s[0] - flown_s, 0.0)
+        return [
+            _Leg(plan.velocities_mps[0].copy(), t1_left),
+            _Leg(plan.velocities_mps[3].copy(), float(plan.durations_s[3])),
+        ]
+
+    # -- the loop ---------------------------------------------------------------------------
+    def run(self) -> MissionResult:
+        c = self.config
+        ts = c.time_step_s
+        log: list[StepRecord] = []
+        obs = self.world.reset()
+        self._learn(obs)
+        for _ in range(c.warmup_steps):
+            obs = self.world.step()
+            self._learn(obs)
+        st = _State(
+            phase="deciding" if self.planner.config.variant.uses_ocp else "pursuing",
+            world_t0=obs.world_time_s,
+        )
+        k = 0
+        while True:
+            t = k * ts
+            car_prev = np.asarray(obs.car_xy_m, dtype=float)
+            plan, rho = None, math.nan
+            if st.phase == "deciding":
+                plan, rho = self._deciding(obs, t, st)
+            elif st.phase == "pursuing":
+                self._pursuing(obs, t, st)
+            if st.phase == "committed":
+                cplan = self._committed(obs, t, st)
+                plan = plan or cplan
+            uas_prev, energy_prev, phase = self.uas.position_m.copy(), self.uas.energy_J, st.phase
+            self._act(plan, t, st)
+            # The row is the state at the start of the step, when obs was taken and plan made,
+            # and the phase the step was flown in.
+            log.append(self._row(t, obs, plan, rho, phase, uas_prev, energy_prev))
+            shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
+            self.world.render(
+                (float(self.uas.position_m[0]), float(self.uas.position_m[1])),
+                [tuple(map(float, w)) for w in shown.waypoints_m] if shown else [],
+            )
+
+            k += 1  # the step [t, t + T_s] has been flown
+            if self.uas.depleted:
+                st.outcome, st.reason = "failure", "battery depleted"
+                break
+            if st.phase == "done":
+                break
+            if k * ts >= c.max_duration_s - 1e-9:
+                st.outcome, st.reason = "failure", f"not landed within {c.max_duration_s:.0f} s"
+                break
+
+            obs = self.world.step()
+            self._learn(obs)
+            if st.phase in ("committed", "pursuing") and obs.car_active:
+                car_now = np.asarray(obs.car_xy_m, dtype=float)
+                if (
+                    _closest_approach(uas_prev, self.uas.position_m, car_prev, car_now)
+                    <= c.capture_radius_m
+                ):
+                    self._capture(car_now, k * ts, st)
+        return self._result(st, k * ts, log)
+
+    # -- the phases: each reads the observation, updates the state, returns what it planned ----
+    def _deciding(self, obs: Observation, t: float, st: _State) -> tuple[Plan | None, float]:
+        """Algorithm 1's loop body: plan, check persistent safety, decide once t₁ ≤ ε."""
+        if not obs.car_active:
+            legs = self._abort_legs(st.last_plan, st.flown_since_plan) if st.last_plan else []
+            st.abort(t, f"car left the route ({obs.event}) before the decision", legs)
+            return None, math.nan
+        plan = self.planner.solve(self._inputs(obs))
+        if not plan.ok:
+            if st.last_plan is not None:
+                st.abort(
+                    t,
+                    f"planner failed ({plan.status}); flying the last safe abort path",
+                    self._abort_legs(st.last_plan, st.flown_since_plan),
+                )
+            else:
+                st.abort(t, f"no feasible rendezvous plan at the start ({plan.status})", [])
+            return plan, math.nan
+        st.last_plan, st.flown_since_plan = plan, 0.0
+        rho = RISK_MEASURES[self.risk.measure](
+            plan, self.world.path, self.uas_config, self.risk.confidence_z
+        )
+        energy_avail = self.uas.energy_above_reserve_J
+        if plan.decision_time_s <= self.planner.config.decision_time_s:
+            decision = decide(
+                plan,
+                self.world.path,
+                self.uas_config,
+                self.risk,
+                energy_avail,
+                rule=self.planner.config.variant.decision_rule,
+            )
+            st.posterior_at_decision = self.regression.posterior
+            if decision.action == "proceed":
+                st.decision, st.decision_time, st.phase = decision, t, "committed"
+            else:
+                st.abort(t, decision.reason, self._abort_legs(plan, 0.0), decision)
+        return plan, rho
+
+    def _pursuing(self, obs: Observation, t: float, st: _State) -> None:
+        if not obs.car_active:
+            st.abort(t, f"car left the route ({obs.event}) before the rendezvous", [])
+            return
+        velocity = self._pursuit_command(obs)
+        if velocity is None:
+            st.abort(t, "one more pursuit step would leave too little energy to return", [])
+        else:
+            st.pursuit_velocity = velocity
+
+    def _committed(self, obs: Observation, t: float, st: _State) -> Plan | None:
+        """After proceeding: re-plan the rendezvous (t₁ = 0) every step until captured."""
+        if not obs.car_active:
+            st.phase, st.reason = (
+                "aborting",
+                f"car left the route ({obs.event}) before the rendezvous",
+            )
+            st.legs = []
+            return None
+        plan = self.planner.solve(self._inputs(obs), committed=True)
+        if plan.ok:
+            st.commit_plan, st.commit_time = plan, t
+        elif (
+            st.commit_plan is None
+            or t - st.commit_time > st.commit_plan.durations_s[1] + self.config.time_step_s
+        ):
+            # No new plan and the last one's rendezvous time has passed without a capture.
+            st.phase, st.reason, st.legs = "aborting", f"rendezvous lost ({plan.status})", []
+        return plan
+
+    def _act(self, plan: Plan | None, t: float, st: _State) -> None:
+        """Fly the time step that starts at t (s) as the phase says."""
+        ts = self.config.time_step_s
+        if st.phase == "deciding" and plan is not None and plan.ok:
+            self.uas.fly(plan.velocities_mps[0], ts)
+            st.flown_since_plan += ts
+            # Persistent safety, checked on the state actually reached: the rest of the plan's
+            # abort path (what is left of leg 1, then leg 4) still fits above the reserve.
+            t1 = float(plan.durations_s[0])
+            rest = plan.energies_J[0] * max(t1 - ts, 0.0) / t1 + plan.energies_J[3]
+            if rest > self.uas.energy_above_reserve_J + 1e-6:
+                st.safety_violations += 1
+        elif st.phase == "pursuing":
+            self.uas.fly(st.pursuit_velocity, ts)
+        elif st.phase == "committed" and st.commit_plan is not None:
+            # What is left of leg 2 of the latest feasible commit plan; then hover at the point.
+            leg = st.commit_plan
+            left = max(float(leg.durations_s[1]) - (t - st.commit_time), 0.0)
+            self._fly_legs([_Leg(leg.velocities_mps[1], left)], ts)
+        elif st.phase == "landing":
+            if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts):
+                st.phase, st.outcome = "done", "rendezvous"
+                st.reason = st.reason or "parcel delivered; landed at S_L"
+        elif st.phase == "aborting":
+            # The planned abort path while it lasts, then (or without one) straight home.
+            home = np.asarray(self.uas_config.abort_m, dtype=float)
+            if st.legs:
+                self._fly_legs(st.legs, ts)
+                arrived = not st.legs and bool(
+                    np.hypot(*(home - self.uas.position_m)) <= self.config.landing_tolerance_m
+                )
+            else:
+                arrived = self._fly_home(home, ts)
+            if arrived:
+                st.phase, st.outcome = "done", "abort"
+
+    def _capture(self, car_xy_m: np.ndarray, t: float, st: _State) -> None:
+        """The UAS met the car (within the capture radius): it drops the parcel and heads for S_L.
+
+        The landing on the car itself is the low-level controller's job (paper §I); the UAS
+        keeps the position it flew to, so no metre goes uncharged."""
+        st.capture_time = t
+        self.uas.carrying_parcel = False
+        if st.phase == "pursuing":
+            st.decision = Decision("proceed", math.nan, math.nan, "captured by pursuit")
+            st.decision_time = t
+        st.phase = "landing"
+
+    def _result(self, st: _State, mission_time_s: float, log: list[StepRecord]) -> MissionResult:
+        d = st.decision
+        record = MissionSummary(
+            outcome=st.outcome,
+            decision=d.action if d else None,
+            decision_time_s=st.decision_time,
+            rho_at_decision_J=finite_or_none(d.rho_J) if d else None,
+            worst_case_energy_J=finite_or_none(d.worst_case_energy_J) if d else None,
+            energy_left_J=float(self.uas.energy_J),
+            min_energy_J=float(self.uas.min_energy_J),
+            final_position_m=(float(self.uas.position_m[0]), float(self.uas.position_m[1])),
+            rendezvous_time_s=st.capture_time,
+            mission_time_s=float(mission_time_s),
+            reason=st.reason,
+            safety_violations=st.safety_violations,
+            world_time_offset_s=st.world_t0,
+        )
+        posteriors = {"final": self.regression.posterior}
+        if st.posterior_at_decision is not None:
+            posteriors["decision"] = st.posterior_at_decision
+        return MissionResult(record, log, self.samples, posteriors)
+
+    def _row(
+        self,
+        t: float,
+        obs: Observation,
+        plan: Plan | None,
+        rho: float,
+        phase: str,
+        uas_xy_m: np.ndarray,
+        energy_J: float,
+    ) -> StepRecord:
+        nan = math.nan
+        if plan is not None:
+            ts, es = plan.durations_s, plan.energies_J
+            legs = dict(
+                t1_s=float(ts[0]),
+                E1_J=float(es[0]),
+                t2_s=float(ts[1]),
+                E2_J=float(es[1]),
+                t3_s=float(ts[2]),
+                E3_J=float(es[2]),
+                t4_s=float(ts[3]),
+                E4_J=float(es[3]),
+            )
+        else:
+            legs = dict.fromkeys(
+                ("t1_s", "E1_J", "t2_s", "E2_J", "t3_s", "E3_J", "t4_s", "E4_J"), nan
+            )
+        return StepRecord(
+            time_s=t,
+            world_time_s=obs.world_time_s,
+            car_time_s=obs.car_time_s,
+            phase=phase,
+            uas_x_m=float(uas_xy_m[0]),
+            uas_y_m=float(uas_xy_m[1]),
+            energy_J=float(energy_J),
+            car_theta_true_m=obs.theta_true_m,
+            car_theta_meas_m=obs.theta_meas_m,
+            car_theta_dot_meas_mps=obs.theta_dot_meas_mps,
+            car_x_m=obs.car_xy_m[0],
+            car_y_m=obs.car_xy_m[1],
+            car_active=obs.car_active,
+            pred_theta_mean_m=plan.rendezvous_theta_m if plan else nan,
+            pred_theta_var_m2=plan.rendezvous_var_m2 if plan else nan,
+            rho_J=rho,
+            plan_ok=bool(plan.ok) if plan else False,
+            solver_status=plan.status if plan else "",
+            solve_time_ms=plan.solve_time_s * 1e3 if plan else nan,
+            **legs,
+        )
+
+
+def _closest_approach(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> float:
+    """Least distance (m) between two points moving linearly from *0 to *1 over one step."""
+    d0 = a0 - b0
+    dd = (a1 - a0) - (b1 - b0)
+    denom = float(dd @ dd)
+    s = 0.0 if denom < 1e-12 else float(np.clip(-(d0 @ dd) / denom, 0.0, 1.0))
+    return float(np.hypot(*(d0 + s * dd)))

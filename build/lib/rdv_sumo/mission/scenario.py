@@ -1,0 +1,350 @@
+"""Scenario files (TOML): schema, validation, and building the mission from them.
+
+Each table of the file maps 1:1 onto a frozen config dataclass; every key is checked for
+being known, present (unless the dataclass lists it in `__optional__`, or the table is the
+`[sumo]` one whose advanced knobs have defaults), of the right type and in range.  Errors name
+the file, the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+from typing import Any, Literal
+
+from rdv_sumo.core.measurement import MeasurementModel
+from rdv_sumo.core.planner import PlannerConfig
+from rdv_sumo.core.regression import RegressionConfig
+from rdv_sumo.core.risk import RiskConfig
+from rdv_sumo.core.uas import UASConfig
+from rdv_sumo.errors import UserError
+from rdv_sumo.mission.loop import MissionConfig
+from rdv_sumo.shipped import shipped_scenarios
+from rdv_sumo.worlds.registry import WORLDS
+
+
+class ScenarioError(UserError):
+    """A scenario file is wrong; the message names the file, the key and the fix."""
+
+
+@dataclass(frozen=True)
+class HistoryConfig:
+    """Where θ̇_h(t) comes from: `linear_decay` (the paper's v₀(1 − t/T)), `speed_limits`
+    (the SUMO route's limits), or `file` (a Parquet profile made by `rdv-sumo history`)."""
+
+    kind: Literal["linear_decay", "speed_limits", "file"] = "linear_decay"
+    initial_speed_mps: float = 10.0
+    decay_time_s: float = 200.0
+    file: str = ""
+    make_if_missing: bool = False
+
+    __optional__ = ("initial_speed_mps", "decay_time_s", "file", "make_if_missing")
+
+    def __post_init__(self) -> None:
+        if self.kind == "linear_decay" and (self.initial_speed_mps <= 0 or self.decay_time_s <= 0):
+            raise ValueError("initial_speed_mps and decay_time_s must be positive")
+        if self.kind == "file" and not self.file:
+            raise ValueError("kind = 'file' needs file = 'path/to/profile.parquet'")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario.  `source` is the file it came from (for messages and outputs)."""
+
+    name: str
+    source: str
+    world: str  # a key of rdv_sumo.worlds.registry.WORLDS
+    seed: int
+    uas: UASConfig
+    planner: PlannerConfig
+    risk: RiskConfig
+    mission: MissionConfig
+    measurement: MeasurementModel
+    regression: RegressionConfig
+    history: HistoryConfig
+    world_config: Any = None  # the world's own table, as its registry entry's config class
+    uas_lonlat: tuple[tuple[str, tuple[float, float]], ...] = ()
+
+
+_TOP_KEYS = {"name", "description", "world", "seed"}
+_SECTIONS: dict[str, type] = {
+    "uas": UASConfig,
+    "planner": PlannerConfig,
+    "risk": RiskConfig,
+    "mission": MissionConfig,
+    "measurement": MeasurementModel,
+    "regression": RegressionConfig,
+    "history": HistoryConfig,
+}
+_LONLAT_KEYS = {"start_lonlat": "start_m", "landing_lonlat": "landing_m", "abort_lonlat": "abort_m"}
+
+
+# ----------------------------------------------------------------------------------------------
+# Generic validation of a TOML table against a frozen dataclass
+# ----------------------------------------------------------------------------------------------
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in typing.get_args(tp))
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"a list of {_type_name(args[0])}"
+        return f"a list of {len(args)} ({', '.join(_type_name(a) for a in args)})"
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp) if a is not type(None))
+    if dataclasses.is_dataclass(tp):
+        return "a table"
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(
+        tp, getattr(tp, "__name__", str(tp))
+    )
+
+
+def _convert(value: Any, tp: Any, key: str, where: str) -> Any:
+    """Check `value` against the type hint `tp`, returning it in the dataclass's form."""
+    origin = typing.get_origin(tp)
+    bad = ScenarioError(f"{where}: '{key}' must be {_type_name(tp)}, got {value!r}")
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(tp):
+            if arg is type(None):
+                continue
+            try:
+                return _convert(value, arg, key, where)
+            except ScenarioError:
+                pass
+        raise bad
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise bad
+        return value
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise bad
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{key}[{i}]", where) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise bad
+        return tuple(
+            _convert(v, a, f"{key}[{i}]", where) for i, (v, a) in enumerate(zip(value, args))
+        )
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise bad
+        return from_table(tp, value, f"{where} [{key}]", strict=False)
+    if tp is float:
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+        ):
+            raise bad
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad
+        return value
+    if tp is bool or tp is str:
+        if not isinstance(value, tp):
+            raise bad
+        return value
+    return value
+
+
+def from_table(cls: type, table: dict[str, Any], where: str, strict: bool = True) -> Any:
+    """Build the frozen dataclass `cls` from a TOML table, or raise a ScenarioError.
+
+    strict: every field must be present unless listed in `cls.__optional__`; otherwise fields
+    with defaults may be left out.
+    """
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init and not f.name.startswith("_")}
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise ScenarioError(
+            f"{where}: unknown key '{unknown[0]}'; allowed keys are {', '.join(sorted(fields))}"
+        )
+    optional = set(getattr(cls, "__optional__", ()))
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        has_default = (
+            f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+        )
+        if name not in table:
+            if not has_default or (strict and name not in optional):
+                raise ScenarioError(
+                    f"{where}: missing key '{name}' ({_type_name(hints[name])}); "
+                    f"add it to the table"
+                )
+            continue
+        kwargs[name] = _convert(table[name], hints[name], name, where)
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as err:
+        raise ScenarioError(f"{where}: {err}") from None
+
+
+# ----------------------------------------------------------------------------------------------
+# Loading
+# ----------------------------------------------------------------------------------------------
+
+
+def apply_overrides(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """Set dotted keys ("planner.kind", "sumo.demand.scale") in a parsed scenario table."""
+    out = copy.deepcopy(data)
+    for dotted, value in overrides.items():
+        node = out
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ScenarioError(f"override '{dotted}': '{part}' is not a table")
+        node[parts[-1]] = value
+    return out
+
+
+def read_toml(path: str | FsPath) -> dict[str, Any]:
+    p = FsPath(path)
+    if not p.is_file():
+        raise ScenarioError(
+            f"scenario file {p} does not exist; give the path to a .toml file "
+            f"(see scenarios/ for examples)"
+        )
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{p}: not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError(
+            f"{p}: not UTF-8 text (byte {err.start}); save the file as UTF-8 TOML"
+        ) from None
+    except OSError as err:
+        raise ScenarioError(
+            f"{p}: cannot be read ({err.strerror}); check the path and its permissions"
+        ) from None
+
+
+DEFAULT_SCENARIO = "berlin_adlershof"
+MAX_SEED = 2**31  # seeds are SUMO's --seed and numpy's, both happy below 2³¹
+
+
+def resolve_scenario_path(name_or_path: str | FsPath | None) -> FsPath:
+    """A scenario file: a path, or the name of a shipped scenario (`rdv-sumo scenarios`);
+    None means the default city map."""
+    shipped = shipped_scenarios()
+    if name_or_path is None:
+        return shipped[DEFAULT_SCENARIO]
+    text = str(name_or_path)
+    path = FsPath(text).expanduser()
+    if path.is_file():
+        return path
+    stem = text[:-5] if text.endswith(".toml") else text
+    if stem in shipped and "/" not in text and "\\" not in text:
+        return shipped[stem]
+    what = (
+        f"scenario file {text} does not exist"
+        if text.endswith(".toml") or "/" in text
+        else f"{text!r} is neither a scenario file nor a shipped scenario"
+    )
+    raise ScenarioError(
+        f"{what}; give the path to a .toml file or the name of a shipped "
+        f"scenario: {', '.join(shipped)} (`rdv-sumo scenarios` lists them)"
+    )
+
+
+def scenario_description(path: FsPath) -> str:
+    """The `description` line of a scenario file ('' when it has none or cannot be read)."""
+    try:
+        return str(read_toml(path).get("description", ""))
+    except ScenarioError:
+        return ""
+
+
+def load_scenario(path: str | FsPath, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Read and validate a scenario file; `overrides` are dotted keys applied first."""
+    data = read_toml(path)
+    return parse_scenario(apply_overrides(data, overrides or {}), str(path))
+
+
+def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
+    where = str(source)
+    world = data.get("world")
+    if world not in WORLDS:
+        raise ScenarioError(
+            f"{where}: 'world' must be one of {', '.join(repr(w) for w in WORLDS)}, got {world!r}"
+        )
+    entry = WORLDS[world]
+    world_section = world
+    allowed = _TOP_KEYS | set(_SECTIONS) | {world_section}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ScenarioError(
+            f"{where}: unknown key or table '{unknown[0]}'; allowed are "
+            f"{', '.join(sorted(allowed))}"
+        )
+    for key, tp in (("name", str), ("seed", int)):
+        if key not in data:
+            raise ScenarioError(f"{where}: missing key '{key}' ({_type_name(tp)})")
+        _convert(data[key], tp, key, where)
+    if not 0 <= data["seed"] < MAX_SEED:
+        raise ScenarioError(f"{where}: 'seed' must lie in [0, {MAX_SEED}), got {data['seed']}")
+    configs: dict[str, Any] = {}
+    for section, cls in _SECTIONS.items():
+        table = data.get(section)
+        if not isinstance(table, dict):
+            raise ScenarioError(
+                f"{where}: missing table [{section}]; every scenario spells out "
+                f"[{'], ['.join(_SECTIONS)}]"
+            )
+        table = dict(table)
+        if section == "uas":
+            lonlat = {k: table.pop(k) for k in list(table) if k in _LONLAT_KEYS}
+            for k in lonlat:  # placeholder x/y until the world converts lon/lat
+                table.setdefault(_LONLAT_KEYS[k], [0.0, 0.0])
+            uas_lonlat = tuple(
+                (_LONLAT_KEYS[k], _convert(v, tuple[float, float], k, f"{where} [uas]"))
+                for k, v in sorted(lonlat.items())
+            )
+        configs[section] = from_table(cls, table, f"{where} [{section}]")
+    ts, planner = configs["mission"].time_step_s, configs["planner"]
+    if ts > planner.dwell_time_s:
+        # A leg shorter than one step would be overflown: v₁ is held for a whole step.
+        raise ScenarioError(
+            f"{where}: [mission] time_step_s = {ts:g} is longer than [planner] "
+            f"dwell_time_s = {planner.dwell_time_s:g}; every leg must last at "
+            f"least one step: raise dwell_time_s or shorten the step"
+        )
+    world_table = data.get(world_section)
+    if not isinstance(world_table, dict):
+        raise ScenarioError(f"{where}: world = '{world}' needs a [{world_section}] table")
+    world_cfg = from_table(
+        entry.config_class(), world_table, f"{where} [{world}]", strict=entry.strict
+    )
+    if uas_lonlat and not entry.geo:
+        raise ScenarioError(
+            f"{where} [uas]: lon/lat positions need a geo-referenced world "
+            f"(a SUMO network); use start_m/landing_m/abort_m on {world!r}"
+        )
+    if configs["history"].kind == "speed_limits" and not entry.route_speed_limits:
+        raise ScenarioError(
+            f"{where} [history]: kind 'speed_limits' needs a world with speed "
+            f"limits (world = 'sumo'), not {world!r}"
+        )
+    return Scenario(
+        name=data["name"],
+        source=where,
+        world=world,
+        seed=data["seed"],
+        world_config=world_cfg,
+        uas_lonlat=uas_lonlat,
+        **configs,
+    )

@@ -1,0 +1,47 @@
+"""Where the data shipped with the package lives: the scenarios and the network registry.
+
+In a wheel they are `rdv_sumo/_shipped/{scenarios,networks}` (copied there by setup.py); in a
+source checkout or an editable install, the repository's top-level `scenarios/` and
+`networks/`.  Nothing is ever written here: files made on the spot go to `cache_dir()`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+def shipped_dir(name: str) -> Path:
+    """The shipped folder `name` ("scenarios" or "networks")."""
+    for candidate in (_PACKAGE / "_shipped" / name, _PACKAGE.parent / name):
+        if candidate.is_dir():
+            return candidate
+    raise FileNotFoundError(
+        f"the shipped folder {name!r} is missing from the rdv-sumo "
+        f"installation ({_PACKAGE}); reinstall the package"
+    )
+
+
+def is_shipped(path: str | os.PathLike) -> bool:
+    """True when `path` lies inside one of the shipped folders."""
+    p = Path(path).resolve()
+    for name in ("scenarios", "networks"):
+        try:
+            p.relative_to(shipped_dir(name))
+            return True
+        except (ValueError, FileNotFoundError):
+            continue
+    return False
+
+
+def cache_dir(kind: str = "") -> Path:
+    """The user cache, `$RDV_SUMO_CACHE` or `~/.cache/rdv-sumo` (with `/kind` when given)."""
+    root = Path(os.environ.get("RDV_SUMO_CACHE") or Path.home() / ".cache" / "rdv-sumo")
+    return root.expanduser() / kind if kind else root.expanduser()
+
+
+def shipped_scenarios() -> dict[str, Path]:
+    """Name (file stem) → path of every shipped scenario, sorted by name."""
+    return {p.stem: p for p in sorted(shipped_dir("scenarios").glob("*.toml"))}

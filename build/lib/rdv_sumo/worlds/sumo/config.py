@@ -1,0 +1,316 @@
+"""Configuration of the SUMO world: the `[sumo]` table of a scenario and its nested tables.
+
+Every class is a frozen dataclass of plain fields; the scenario loader maps TOML keys onto the
+fields by name (`[sumo]` → SumoWorldConfig, `[sumo.demand]` → DemandConfig, `[sumo.drivers]` →
+DriverConfig, `[sumo.target]` → TargetConfig).  Range checks raise ValueError naming the TOML key
+and the allowed range.  The SUMO seed and step length are not configured here: they are the
+mission's seed and time step, passed to SumoWorld directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Literal
+
+
+def _check_range(
+    table: str, name: str, value: float, low: float, high: float, low_open: bool = False
+) -> None:
+    """Raise ValueError unless low ≤ value ≤ high (low < value when low_open)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{table}.{name} must be a number, got {value!r}")
+    ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+        bracket = "(" if low_open else "["
+        raise ValueError(f"{table}.{name} must be in {bracket}{low:g}, {high:g}], got {value!r}")
+
+
+def _check_order(table: str, low_name: str, high_name: str, low: float, high: float) -> None:
+    if low > high:
+        raise ValueError(
+            f"{table}.{low_name} ({low:g}) must not exceed {table}.{high_name} ({high:g})"
+        )
+
+
+def _as_tuples(obj: object) -> None:
+    """Turn list values (as TOML gives them) into tuples so the frozen config stays hashable."""
+    for f in fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        if isinstance(value, list):
+            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+            object.__setattr__(obj, f.name, value)
+
+
+@dataclass(frozen=True)
+class DemandConfig:
+    """Background traffic, generated with SUMO's randomTrips.py and routed with duarouter."""
+
+    periods: tuple[tuple[float, float, float], ...] = ((0.0, 3600.0, 600.0),)
+    """Demand intervals as (begin_s, end_s, vehicles_per_hour) in simulation time (s since SUMO
+    started; the target car departs at `warmup_s`).  Several rows express rush hours, e.g.
+    ((0, 900, 400), (900, 1800, 1200)).  An empty tuple means no background traffic."""
+
+    scale: float = 1.0
+    """Multiplier on every period's vehicles_per_hour (one knob for batch sweeps of traffic
+    intensity).  Range [0, 100]."""
+
+    fringe_factor: float = 5.0
+    """How much more likely a trip starts/ends on an edge at the network's border than inside
+    (randomTrips --fringe-factor); > 1 gives through traffic.  Range [1, 100]."""
+
+    min_trip_distance_m: float = 300.0
+    """Minimum straight-line distance between a trip's origin and destination, m (randomTrips
+    --min-distance).  Range [0, 10000]."""
+
+    random_depart: bool = True
+    """Departures uniformly random within each period (True) or evenly spaced (False)."""
+
+    def __post_init__(self) -> None:
+        _as_tuples(self)
+        t = "sumo.demand"
+        for i, row in enumerate(self.periods):
+            if not isinstance(row, tuple) or len(row) != 3:
+                raise ValueError(
+                    f"{t}.periods[{i}] must be [begin_s, end_s, vehicles_per_hour], got {row!r}"
+                )
+            begin, end, rate = row
+            _check_range(t, f"periods[{i}] begin_s", begin, 0.0, 1e7)
+            _check_range(t, f"periods[{i}] end_s", end, begin, 1e7, low_open=True)
+            _check_range(t, f"periods[{i}] vehicles_per_hour", rate, 0.0, 50000.0)
+        _check_range(t, "scale", self.scale, 0.0, 100.0)
+        _check_range(t, "fringe_factor", self.fringe_factor, 1.0, 100.0)
+        _check_range(t, "min_trip_distance_m", self.min_trip_distance_m, 0.0, 10000.0)
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """The car population: `count` vehicle types drawn by seed, one per driver style.
+
+    Each vType gets a speedFactor from a normal distribution clipped to
+    [speed_factor_min, speed_factor_max], and sigma and tau uniformly from their ranges.
+    Background cars pick a vType with equal probability; the target car's driver is one more
+    draw from the same distribution (unless `[sumo.target]` fixes it).
+    """
+
+    count: int = 10
+    """Number of vehicle types in the distribution.  Range [1, 1000]."""
+
+    car_following_model: Literal["Krauss", "IDM", "EIDM"] = "Krauss"
+    """SUMO car-following model of every vType."""
+
+    speed_factor_mean: float = 1.0
+    """Mean multiplier on the lane speed limit (desired speed = limit × factor).  [0.3, 2]."""
+
+    speed_factor_std: float = 0.1
+    """Standard deviation of the speed factor across drivers.  Range [0, 0.5]."""
+
+    speed_factor_min: float = 0.75
+    """Lower clip of the speed factor.  Range [0.1, 2]."""
+
+    speed_factor_max: float = 1.25
+    """Upper clip of the speed factor.  Range [0.1, 3]."""
+
+    sigma_min: float = 0.2
+    """Lowest driver imperfection (Krauss sigma: random dawdling).  Range [0, 1]."""
+
+    sigma_max: float = 0.6
+    """Highest driver imperfection.  Range [0, 1]."""
+
+    tau_min_s: float = 1.0
+    """Shortest desired time headway, s; must not be below the mission time step.  (0, 5]."""
+
+    tau_max_s: float = 1.6
+    """Longest desired time headway, s.  Range (0, 5]."""
+
+    accel_mps2: float = 2.6
+    """Maximum acceleration of every vType, m/s².  Range (0, 10]."""
+
+    decel_mps2: float = 4.5
+    """Comfortable deceleration of every vType, m/s².  Range (0, 10]."""
+
+    def __post_init__(self) -> None:
+        t = "sumo.drivers"
+        if (
+            isinstance(self.count, bool)
+            or not isinstance(self.count, int)
+            or not (1 <= self.count <= 1000)
+        ):
+            raise ValueError(f"{t}.count must be an integer in [1, 1000], got {self.count!r}")
+        if self.car_following_model not in ("Krauss", "IDM", "EIDM"):
+            raise ValueError(
+                f"{t}.car_following_model must be one of Krauss, IDM, EIDM, "
+                f"got {self.car_following_model!r}"
+            )
+        _check_range(t, "speed_factor_mean", self.speed_factor_mean, 0.3, 2.0)
+        _check_range(t, "speed_factor_std", self.speed_factor_std, 0.0, 0.5)
+        _check_range(t, "speed_factor_min", self.speed_factor_min, 0.1, 2.0)
+        _check_range(t, "speed_factor_max", self.speed_factor_max, 0.1, 3.0)
+        _check_order(
+            t, "speed_factor_min", "speed_factor_max", self.speed_factor_min, self.speed_factor_max
+        )
+        _check_range(t, "sigma_min", self.sigma_min, 0.0, 1.0)
+        _check_range(t, "sigma_max", self.sigma_max, 0.0, 1.0)
+        _check_order(t, "sigma_min", "sigma_max", self.sigma_min, self.sigma_max)
+        _check_range(t, "tau_min_s", self.tau_min_s, 0.0, 5.0, low_open=True)
+        _check_range(t, "tau_max_s", self.tau_max_s, 0.0, 5.0, low_open=True)
+        _check_order(t, "tau_min_s", "tau_max_s", self.tau_min_s, self.tau_max_s)
+        _check_range(t, "accel_mps2", self.accel_mps2, 0.0, 10.0, low_open=True)
+        _check_range(t, "decel_mps2", self.decel_mps2, 0.0, 10.0, low_open=True)
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    """The ride-share car the UAS meets, and how its route is chosen.
+
+    Each end of the route is given by an edge id (`origin_edge`) or by a WGS84 position
+    (`origin_lonlat`, snapped to the nearest car edge); give both ends or neither.  With neither,
+    the route is drawn by seed among the routes of length [min_route_length_m,
+    max_route_length_m].  SUMO's router (duarouter) connects the ends through `via_edges`.
+    """
+
+    origin_edge: str | None = None
+    """Edge id where the car starts (it departs at the start of the edge)."""
+
+    destination_edge: str | None = None
+    """Edge id where the car arrives (at the end of the edge)."""
+
+    via_edges: tuple[str, ...] = ()
+    """Edge ids the route must pass, in order."""
+
+    origin_lonlat: tuple[float, float] | None = None
+    """Start as (longitude, latitude) in degrees, instead of `origin_edge`."""
+
+    destination_lonlat: tuple[float, float] | None = None
+    """Destination as (longitude, latitude) in degrees, instead of `destination_edge`."""
+
+    min_route_length_m: float = 1500.0
+    """Shortest acceptable route when the route is drawn by seed, m.  Range [50, 100000]."""
+
+    max_route_length_m: float = 3000.0
+    """Longest acceptable route when the route is drawn by seed, m.  Range [50, 100000]."""
+
+    speed_factor: float | None = None
+    """Fix the target driver's speed factor instead of drawing it.  Range [0.1, 3]."""
+
+    sigma: float | None = None
+    """Fix the target driver's imperfection instead of drawing it.  Range [0, 1]."""
+
+    tau_s: float | None = None
+    """Fix the target driver's time headway (s) instead of drawing it.  Range (0, 5]."""
+
+    depart_speed_mps: float = 0.0
+    """Speed at insertion, m/s (0: the car starts from rest, as a ride-share pickup does)."""
+
+    max_depart_wait_s: float = 120.0
+    """How long the car may wait for space on its first edge before the world gives up, s."""
+
+    def __post_init__(self) -> None:
+        _as_tuples(self)
+        t = "sumo.target"
+        for end in ("origin", "destination"):
+            edge, lonlat = getattr(self, f"{end}_edge"), getattr(self, f"{end}_lonlat")
+            if edge is not None and lonlat is not None:
+                raise ValueError(f"give {t}.{end}_edge or {t}.{end}_lonlat, not both")
+            if lonlat is not None:
+                if not isinstance(lonlat, tuple) or len(lonlat) != 2:
+                    raise ValueError(
+                        f"{t}.{end}_lonlat must be [longitude, latitude], got {lonlat!r}"
+                    )
+                _check_range(t, f"{end}_lonlat longitude", lonlat[0], -180.0, 180.0)
+                _check_range(t, f"{end}_lonlat latitude", lonlat[1], -80.0, 84.0)
+            if edge is not None and not (isinstance(edge, str) and edge):
+                raise ValueError(f"{t}.{end}_edge must be a non-empty edge id, got {edge!r}")
+        if self.has_origin != self.has_destination:
+            raise ValueError(
+                f"{t}: give both an origin and a destination (edge or lon/lat), "
+                "or neither to draw the route by seed"
+            )
+        if self.via_edges and not self.has_origin:
+            raise ValueError(f"{t}.via_edges needs an origin and a destination")
+        _check_range(t, "min_route_length_m", self.min_route_length_m, 50.0, 1e5)
+        _check_range(t, "max_route_length_m", self.max_route_length_m, 50.0, 1e5)
+        _check_order(
+            t,
+            "min_route_length_m",
+            "max_route_length_m",
+            self.min_route_length_m,
+            self.max_route_length_m,
+        )
+        if self.speed_factor is not None:
+            _check_range(t, "speed_factor", self.speed_factor, 0.1, 3.0)
+        if self.sigma is not None:
+            _check_range(t, "sigma", self.sigma, 0.0, 1.0)
+        if self.tau_s is not None:
+            _check_range(t, "tau_s", self.tau_s, 0.0, 5.0, low_open=True)
+        _check_range(t, "depart_speed_mps", self.depart_speed_mps, 0.0, 70.0)
+        _check_range(t, "max_depart_wait_s", self.max_depart_wait_s, 0.0, 86400.0, low_open=True)
+
+    @property
+    def has_origin(self) -> bool:
+        return self.origin_edge is not None or self.origin_lonlat is not None
+
+    @property
+    def has_destination(self) -> bool:
+        return self.destination_edge is not None or self.destination_lonlat is not None
+
+
+@dataclass(frozen=True)
+class SumoWorldConfig:
+    """The `[sumo]` table: which network, how much traffic, which car."""
+
+    network: str = "berlin_adlershof"
+    """A registry name (see rdv_sumo.networks.list_networks) or a path to a .net.xml(.gz)."""
+
+    warmup_s: float = 300.0
+    """Simulated time of background traffic before the target car departs, s.  [0, 86400]."""
+
+    time_to_teleport_s: float = 300.0
+    """SUMO teleports a car stuck this long (jam, deadlock), s; ≤ 0 disables teleporting."""
+
+    gui_delay_ms: float = 0.0
+    """Pause between steps in sumo-gui, ms (GUI runs only).  Range [0, 10000]."""
+
+    demand: DemandConfig = field(default_factory=DemandConfig)
+    """`[sumo.demand]`: background traffic."""
+
+    drivers: DriverConfig = field(default_factory=DriverConfig)
+    """`[sumo.drivers]`: the vType distribution."""
+
+    target: TargetConfig = field(default_factory=TargetConfig)
+    """`[sumo.target]`: the target car's route and driver."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.network, str) and self.network):
+            raise ValueError(
+                f"sumo.network must name a network or a .net.xml path, got {self.network!r}"
+            )
+        _check_range("sumo", "warmup_s", self.warmup_s, 0.0, 86400.0)
+        if not math.isfinite(self.time_to_teleport_s):
+            raise ValueError("sumo.time_to_teleport_s must be finite (≤ 0 disables teleporting)")
+        _check_range("sumo", "gui_delay_ms", self.gui_delay_ms, 0.0, 10000.0)
+        for name, cls in (
+            ("demand", DemandConfig),
+            ("drivers", DriverConfig),
+            ("target", TargetConfig),
+        ):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(
+                    f"sumo.{name} must be a {cls.__name__}, "
+                    f"got {type(getattr(self, name)).__name__}"
+                )
+
+
+@dataclass(frozen=True)
+class SumoReport:
+    """A SUMO run's entries in a mission summary: the network, SUMO's clock at the end (s) and
+    version, the route (m, edge ids) and the target car's departure (s) and speed factor."""
+
+    network: str
+    sumo_time_s: float
+    sumo_version: str
+    route_length_m: float
+    route_origin_edge: str
+    route_destination_edge: str
+    target_depart_time_s: float | None
+    target_speed_factor: float

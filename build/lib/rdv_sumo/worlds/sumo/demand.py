@@ -1,0 +1,155 @@
+"""Background traffic: the driver population (a vType distribution) and random trips.
+
+Drivers are drawn with numpy from the configured ranges and written to an additional file; the
+background demand of each period is made by SUMO's randomTrips.py (run as a subprocess with the
+current interpreter, seeded) and routed and validated by duarouter, which also picks each
+vehicle's driver from the distribution.  Every draw is seeded, so a seed fixes the traffic.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+from dataclasses import dataclass
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from rdv_sumo.worlds.sumo.config import DemandConfig, DriverConfig, TargetConfig
+from rdv_sumo.worlds.sumo.install import run_sumo_tool, sumo_home
+
+BACKGROUND_DISTRIBUTION = "rdv_bg"
+TARGET_TYPE = "rdv_target"
+
+
+@dataclass(frozen=True)
+class Driver:
+    """One vehicle type: the driver's speed factor (× speed limit), imperfection and headway (s)."""
+
+    type_id: str
+    speed_factor: float
+    sigma: float
+    tau_s: float
+
+    def to_xml(self, drivers: DriverConfig, extra: str = "") -> str:
+        # speedDev=0: the heterogeneity comes from the distribution, so each type is one driver.
+        return (
+            f'<vType id={quoteattr(self.type_id)} vClass="passenger" '
+            f'carFollowModel="{drivers.car_following_model}" '
+            f'speedFactor="{self.speed_factor:.4f}" speedDev="0" '
+            f'sigma="{self.sigma:.4f}" tau="{self.tau_s:.4f}" '
+            f'accel="{drivers.accel_mps2:g}" decel="{drivers.decel_mps2:g}"{extra}/>'
+        )
+
+
+def draw_drivers(cfg: DriverConfig, rng: np.random.Generator) -> tuple[Driver, ...]:
+    """`cfg.count` drivers: speed factor ~ clipped normal, sigma and tau ~ uniform."""
+    factors = np.clip(
+        cfg.speed_factor_mean + cfg.speed_factor_std * rng.standard_normal(cfg.count),
+        cfg.speed_factor_min,
+        cfg.speed_factor_max,
+    )
+    sigmas = rng.uniform(cfg.sigma_min, cfg.sigma_max, cfg.count)
+    taus = rng.uniform(cfg.tau_min_s, cfg.tau_max_s, cfg.count)
+    return tuple(
+        Driver(f"rdv_driver_{i}", float(f), float(s), float(t))
+        for i, (f, s, t) in enumerate(zip(factors, sigmas, taus))
+    )
+
+
+def draw_target_driver(
+    drivers: tuple[Driver, ...], target: TargetConfig, rng: np.random.Generator
+) -> Driver:
+    """One of the population's drivers, chosen by `rng`, with the target's fixed values applied."""
+    base = drivers[int(rng.integers(len(drivers)))]
+    return Driver(
+        TARGET_TYPE,
+        base.speed_factor if target.speed_factor is None else target.speed_factor,
+        base.sigma if target.sigma is None else target.sigma,
+        base.tau_s if target.tau_s is None else target.tau_s,
+    )
+
+
+def write_driver_files(
+    work_dir: pathlib.Path, cfg: DriverConfig, drivers: tuple[Driver, ...], target: Driver
+) -> tuple[pathlib.Path, pathlib.Path]:
+    """The background distribution and the target type as two SUMO additional files."""
+    population = work_dir / "drivers.add.xml"
+    lines = ["<additional>", f'    <vTypeDistribution id="{BACKGROUND_DISTRIBUTION}">']
+    equal = ' probability="1"'  # every driver type equally likely
+    lines += ["        " + d.to_xml(cfg, equal) for d in drivers]
+    lines += ["    </vTypeDistribution>", "</additional>", ""]
+    population.write_text("\n".join(lines), encoding="utf-8")
+    target_file = work_dir / "target.add.xml"
+    target_file.write_text(
+        "<additional>\n    " + target.to_xml(cfg, ' color="255,0,0"') + "\n</additional>\n",
+        encoding="utf-8",
+    )
+    return population, target_file
+
+
+def period_seed(seed: int, period: int) -> int:
+    """randomTrips seed of one demand period, derived from the world seed."""
+    return int(np.random.SeedSequence([seed, 0x5EED, period]).generate_state(1)[0] % 2**31)
+
+
+def generate_background(
+    net_path: pathlib.Path,
+    demand: DemandConfig,
+    population_file: pathlib.Path,
+    work_dir: pathlib.Path,
+    seed: int,
+) -> list[pathlib.Path]:
+    """One validated route file per demand period (periods with no vehicles are skipped)."""
+    script = sumo_home() / "tools" / "randomTrips.py"
+    route_files = []
+    for i, (begin, end, rate) in enumerate(demand.periods):
+        rate = rate * demand.scale
+        if rate * (end - begin) / 3600.0 < 0.5:  # fewer than half a vehicle: nothing to make
+            continue
+        routes = work_dir / f"background_{i}.rou.xml"
+        args = [
+            sys.executable,
+            str(script),
+            "--net-file",
+            str(net_path),
+            "--output-trip-file",
+            str(work_dir / f"background_{i}.trips.xml"),
+            "--route-file",
+            str(routes),
+            # vTypes go to a side file: the routes then only reference the drivers of
+            # drivers.add.xml, and several route files can be loaded together.
+            "--vtype-output",
+            str(work_dir / f"background_{i}.vtypes.xml"),
+            "--additional-files",
+            str(population_file),
+            "--begin",
+            f"{begin:g}",
+            "--end",
+            f"{end:g}",
+            "--insertion-rate",
+            f"{rate:g}",
+            "--seed",
+            str(period_seed(seed, i)),
+            "--prefix",
+            f"bg{i}_",
+            "--trip-attributes",
+            f'type="{BACKGROUND_DISTRIBUTION}" departLane="best" departSpeed="max"',
+            "--edge-permission",
+            "passenger",
+            "--fringe-factor",
+            f"{demand.fringe_factor:g}",
+            "--min-distance",
+            f"{demand.min_trip_distance_m:g}",
+            "--validate",
+            "--remove-loops",
+            "--threads",
+            "1",
+        ]
+        if demand.random_depart:
+            args.append("--random-depart")
+        # cwd: randomTrips and duarouter write side files next to where they run.
+        run_sumo_tool(args, what=f"randomTrips.py for demand period {i}", cwd=work_dir)
+        if routes.is_file():
+            route_files.append(routes)
+    return route_files

@@ -1,0 +1,605 @@
+"""The SUMO world: the target car drives a real road network among background traffic.
+
+One SUMO simulation runs per process through libsumo (or through TraCI and sumo-gui with
+``gui=True``).  `reset()` generates the demand, starts SUMO, lets background traffic warm up,
+inserts the target car and returns its first observation; each `step()` is one SUMO step.
+θ is the distance along the car's route as a PolylinePath (see sumo_route for how SUMO's lane
+positions map onto it).  Same config and seed ⇒ identical observations: randomTrips, the driver
+draws, the route draw and SUMO itself are all seeded from the mission seed, and the measurement
+noise has its own stream.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import tempfile
+import weakref
+from dataclasses import replace
+from typing import IO, Any
+
+import numpy as np
+import sumolib
+import traci.constants as tc
+
+from rdv_sumo.core.measurement import MeasurementModel
+from rdv_sumo.core.path import PolylinePath
+from rdv_sumo.core.profile import HistoricalProfile, TabulatedProfile
+from rdv_sumo.worlds.base import Observation, WorldError
+from rdv_sumo.worlds.sumo.config import (
+    DemandConfig,
+    DriverConfig,
+    SumoReport,
+    SumoWorldConfig,
+    TargetConfig,
+)
+from rdv_sumo.worlds.sumo.demand import (
+    TARGET_TYPE,
+    Driver,
+    draw_drivers,
+    draw_target_driver,
+    generate_background,
+    write_driver_files,
+)
+from rdv_sumo.worlds.sumo.install import (
+    sumo_binary,
+    sumo_env,
+    sumo_version,
+    use_sumo_proj_data,
+)
+from rdv_sumo.worlds.sumo.net import SumoNetwork, load_network
+from rdv_sumo.worlds.sumo.networks import resolve_network
+from rdv_sumo.worlds.sumo.route import (
+    RouteGeometry,
+    RouteTracker,
+    build_route_geometry,
+    choose_route,
+    walk_profile,
+)
+
+__all__ = ["DemandConfig", "DriverConfig", "SumoWorld", "SumoWorldConfig", "TargetConfig"]
+
+TARGET_ID = "rdv_target"
+_ROUTE_ID = "rdv_target_route"
+_VEHICLE_LENGTH_M = 5.0  # SUMO's default passenger car; departPos "base" puts its back at 0
+_POSITION_EPS_M = 0.1  # SUMO inserts "base" vehicles this far beyond their length
+_GUI_MARKERS = 20
+_SUBSCRIPTION = (
+    tc.VAR_SPEED,
+    tc.VAR_DISTANCE,
+    tc.VAR_LANE_ID,
+    tc.VAR_LANEPOSITION,
+    tc.VAR_POSITION,
+)
+# Independent random streams derived from the one mission seed.
+_STREAM_DRIVERS, _STREAM_ROUTE, _STREAM_NOISE = 1, 2, 3
+
+_running: weakref.ref[SumoWorld] | None = None  # libsumo holds one simulation per process
+
+
+class SumoWorld:
+    """`World` driven by SUMO.  Use as a context manager or call close()."""
+
+    @classmethod
+    def build(
+        cls,
+        config: SumoWorldConfig,
+        *,
+        seed: int,
+        time_step_s: float,
+        measurement: MeasurementModel,
+        profile: HistoricalProfile | None = None,
+        gui: bool = False,
+    ) -> SumoWorld:
+        """The registry's constructor (`rdv_sumo.worlds.registry`); SUMO drives the car, so
+        the historical profile is not needed."""
+        return cls(config, seed, time_step_s, measurement, gui=gui)
+
+    def __init__(
+        self,
+        config: SumoWorldConfig,
+        seed: int,
+        time_step_s: float,
+        measurement: MeasurementModel,
+        gui: bool = False,
+        route_edges: tuple[str, ...] | None = None,
+    ) -> None:
+        """`route_edges` fixes the car's route (edge ids, e.g. another world's route_edges)
+        instead of choosing it from `config.target` and the seed."""
+        self.config = config
+        self.seed = _check_seed(seed)
+        self._dt = _check_time_step(time_step_s)
+        shortest_tau = min(
+            config.drivers.tau_min_s,
+            config.target.tau_s if config.target.tau_s is not None else math.inf,
+        )
+        if shortest_tau < self._dt:
+            raise WorldError(
+                f"sumo.drivers.tau_min_s / sumo.target.tau_s must be at least the "
+                f"time step ({self._dt:g} s): SUMO's car following collides with a "
+                "headway shorter than its step; raise tau or shorten the step"
+            )
+        self.measurement = measurement
+        self.gui = gui
+        self.network_path = resolve_network(config.network)
+        self.network: SumoNetwork = load_network(self.network_path)
+        rng = np.random.default_rng([self.seed, _STREAM_DRIVERS])
+        self.drivers: tuple[Driver, ...] = draw_drivers(config.drivers, rng)
+        self.target_driver: Driver = draw_target_driver(self.drivers, config.target, rng)
+        if route_edges is None:
+            route_rng = np.random.default_rng([self.seed, _STREAM_ROUTE])
+            route_edges = choose_route(self.network, config.target, route_rng)
+        self.route_edges: tuple[str, ...] = tuple(route_edges)
+        self.geometry: RouteGeometry = build_route_geometry(self.network, self.route_edges)
+
+        self._sim: Any = None  # the libsumo module or a traci connection while SUMO runs
+        self._work_dir: pathlib.Path | None = None
+        self._cleanup: weakref.finalize | None = None
+        self._files: tuple[list[pathlib.Path], list[pathlib.Path]] | None = None
+        self._tracker: RouteTracker | None = None
+        self._noise_rng = np.random.default_rng([self.seed, _STREAM_NOISE])
+        self._last: Observation | None = None
+        self._depart_time_s = math.nan
+        self._time_s = 0.0
+        self._gui_ids: list[str] = []
+        self._gui_log: IO[str] | None = None
+
+    # --- World protocol --------------------------------------------------------------------
+
+    @property
+    def path(self) -> PolylinePath:
+        """The target car's route (m), known before reset()."""
+        return self.geometry.path
+
+    @property
+    def time_step_s(self) -> float:
+        return self._dt
+
+    @property
+    def work_dir(self) -> pathlib.Path | None:
+        """Directory of this run's generated files (routes, vTypes, sumo.log); None when closed."""
+        return self._work_dir
+
+    @property
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        """Network boundary (xmin, ymin, xmax, ymax) in network metres."""
+        return self.network.bounds_m
+
+    def lonlat_to_xy(self, lon: float, lat: float) -> tuple[float, float]:
+        """WGS84 longitude/latitude (degrees) → network x/y (m)."""
+        return self.network.lonlat_to_xy(lon, lat)
+
+    def start(self) -> Any:
+        """Start SUMO with the network and the background traffic and run the warm-up, without
+        the target car; returns the simulation (the libsumo module, or a traci connection with
+        the GUI).  reset() is this plus the target car; `add_car` puts more cars on the route."""
+        self._stop_simulation()
+        route_files, additional_files = self._prepare_files()
+        self._start(route_files, additional_files)
+        try:
+            if self.config.warmup_s > 0:
+                self._sim.simulationStep(self.config.warmup_s)
+        except BaseException:
+            self._stop_simulation()
+            raise
+        return self._sim
+
+    def reset(self) -> Observation:
+        """Start SUMO, warm up the background traffic, insert the car, return its first step."""
+        self.start()
+        try:
+            self._insert_target()
+            self._tracker = RouteTracker(self.geometry)
+            self._noise_rng = np.random.default_rng([self.seed, _STREAM_NOISE])
+            self._last, self._depart_time_s = None, math.nan
+            self._wait_for_departure()
+            obs = self._observe()
+        except BaseException:
+            self._stop_simulation()
+            raise
+        return obs
+
+    def step(self) -> Observation:
+        """Exactly one SUMO step."""
+        if self._sim is None:
+            raise WorldError("SumoWorld.step() called before reset() (or after close())")
+        try:
+            self._sim.simulationStep()
+        except Exception as exc:  # libsumo/traci TraCIException
+            # libsumo raises (after completing the step) when a subscribed vehicle was removed
+            # by someone else; that is the "removed" fault, anything else is SUMO failing.
+            if not self._forget_removed_target():
+                raise WorldError(
+                    f"SUMO failed during a step at t = {self._time_s:g} s: {exc}"
+                ) from None
+        return self._observe()
+
+    def default_profile(self) -> TabulatedProfile:
+        """θ̇_h(t) from the speed limits along the route × the population's mean speed factor."""
+        factors = np.array([d.speed_factor for d in self.drivers])
+        first = self.geometry.edge_spans[0]
+        scale = (first.theta_end_m - first.theta_start_m) / max(first.lane_length_m, 1e-9)
+        depart_theta = first.theta_start_m + (_VEHICLE_LENGTH_M + _POSITION_EPS_M) * scale
+        return walk_profile(
+            self.geometry,
+            float(factors.mean()),
+            float(factors.std()),
+            self.config.drivers.accel_mps2,
+            self.config.drivers.decel_mps2,
+            depart_theta,
+            self.config.target.depart_speed_mps,
+        )
+
+    def render(self, uas_xy_m: tuple[float, float], waypoints_m: list[tuple[float, float]]) -> None:
+        """Draw the UAS and its plan in sumo-gui; headless it does nothing."""
+        if not self.gui or self._sim is None:
+            return
+        points = [(float(wx), float(wy)) for wx, wy in waypoints_m]
+        self._draw_uas(float(uas_xy_m[0]), float(uas_xy_m[1]))
+        self._draw_waypoints(points)
+        self._draw_plan(points)
+
+    def _draw_uas(self, x: float, y: float) -> None:
+        if "rdv_uas" in self._gui_ids:
+            self._sim.poi.setPosition("rdv_uas", x, y)
+            return
+        self._sim.poi.add(
+            "rdv_uas", x, y, (0, 90, 255, 255), poiType="uas", layer=210, width=12, height=12
+        )
+        self._gui_ids.append("rdv_uas")
+
+    def _draw_waypoints(self, points: list[tuple[float, float]]) -> None:
+        for poi_id in [i for i in self._gui_ids if i.startswith("rdv_wp_")]:
+            self._sim.poi.remove(poi_id)
+            self._gui_ids.remove(poi_id)
+        # At most _GUI_MARKERS markers (each costs a TraCI call per step); the plan polygon
+        # shows every waypoint.
+        stride = max(1, math.ceil(len(points) / _GUI_MARKERS))
+        for i, (x, y) in enumerate(points[::stride]):
+            self._sim.poi.add(
+                f"rdv_wp_{i}",
+                x,
+                y,
+                (0, 200, 255, 200),
+                poiType="waypoint",
+                layer=205,
+                width=4,
+                height=4,
+            )
+            self._gui_ids.append(f"rdv_wp_{i}")
+
+    def _draw_plan(self, points: list[tuple[float, float]]) -> None:
+        if "rdv_plan" in self._gui_ids:
+            self._sim.polygon.remove("rdv_plan")
+            self._gui_ids.remove("rdv_plan")
+        if len(points) >= 2:
+            self._sim.polygon.add(
+                "rdv_plan",
+                points,
+                (0, 200, 255, 255),
+                fill=False,
+                polygonType="plan",
+                layer=200,
+                lineWidth=1.5,
+            )
+            self._gui_ids.append("rdv_plan")
+
+    def summary(self) -> SumoReport:
+        """This run's entries in the mission summary."""
+        return SumoReport(
+            network=self.config.network,
+            sumo_time_s=self._time_s,
+            sumo_version=sumo_version(),
+            route_length_m=self.geometry.length_m,
+            route_origin_edge=self.route_edges[0],
+            route_destination_edge=self.route_edges[-1],
+            target_depart_time_s=(None if math.isnan(self._depart_time_s) else self._depart_time_s),
+            target_speed_factor=self.target_driver.speed_factor,
+        )
+
+    def close(self) -> None:
+        """Stop SUMO and delete the generated files; safe to call more than once."""
+        self._stop_simulation()
+        if self._cleanup is not None:
+            self._cleanup()  # runs shutil.rmtree once
+        self._cleanup, self._work_dir, self._files = None, None, None
+
+    def __enter__(self) -> SumoWorld:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- running SUMO ----------------------------------------------------------------------
+
+    def _prepare_files(self) -> tuple[list[pathlib.Path], list[pathlib.Path]]:
+        """Driver types and background routes, generated once per world into a private dir."""
+        if self._files is not None:
+            return self._files
+        self._work_dir = pathlib.Path(tempfile.mkdtemp(prefix="rdv-sumo-run-"))
+        self._cleanup = weakref.finalize(self, shutil.rmtree, self._work_dir, True)
+        population, target = write_driver_files(
+            self._work_dir, self.config.drivers, self.drivers, self.target_driver
+        )
+        routes = generate_background(
+            self.network_path, self.config.demand, population, self._work_dir, self.seed
+        )
+        self._files = (routes, [population, target])
+        return self._files
+
+    def _sumo_args(
+        self, binary: str, route_files: list[pathlib.Path], additional_files: list[pathlib.Path]
+    ) -> list[str]:
+        assert self._work_dir is not None
+        args = [
+            binary,
+            "--net-file",
+            str(self.network_path),
+            "--additional-files",
+            ",".join(map(str, additional_files)),
+            "--seed",
+            str(self.seed),
+            "--step-length",
+            f"{self._dt:.3f}",
+            "--begin",
+            "0",
+            "--time-to-teleport",
+            f"{self.config.time_to_teleport_s:g}",
+            # Quiet: warnings off (SUMO writes them to the terminal even with a log file),
+            # other messages to a log file; errors raise.
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+            "--duration-log.disable",
+            "true",
+            "--message-log",
+            str(self._work_dir / "sumo.log"),
+            "--xml-validation",
+            "never",
+            "--ignore-route-errors",
+            "true",
+        ]
+        if route_files:
+            args += ["--route-files", ",".join(map(str, route_files))]
+        if self.gui:
+            args += [
+                "--start",
+                "true",
+                "--quit-on-end",
+                "true",
+                "--delay",
+                f"{self.config.gui_delay_ms:g}",
+            ]
+        return args
+
+    def _start(self, route_files: list[pathlib.Path], additional_files: list[pathlib.Path]) -> None:
+        global _running
+        other = _running() if _running is not None else None
+        if other is not None and other is not self and other._sim is not None:
+            raise WorldError(
+                "another SumoWorld is already running in this process; close() it "
+                "first — SUMO runs one simulation per process (use one process "
+                "per run for parallel runs)"
+            )
+        if self.gui:
+            self._sim = self._start_gui(route_files, additional_files)
+        else:
+            self._sim = self._start_libsumo(route_files, additional_files)
+        _running = weakref.ref(self)
+        self._time_s = float(self._sim.simulation.getTime())
+
+    def _start_libsumo(
+        self, route_files: list[pathlib.Path], additional_files: list[pathlib.Path]
+    ) -> Any:
+        import libsumo
+
+        if libsumo.simulation.isLoaded():  # left over by a world that was never closed
+            libsumo.close()
+        use_sumo_proj_data()
+        try:
+            libsumo.start(self._sumo_args(sumo_binary("sumo"), route_files, additional_files))
+        except libsumo.TraCIException as exc:
+            raise WorldError(f"SUMO could not start on {self.network_path.name}: {exc}") from None
+        return libsumo
+
+    def _start_gui(
+        self, route_files: list[pathlib.Path], additional_files: list[pathlib.Path]
+    ) -> Any:
+        import traci
+
+        if sys.platform.startswith("linux") and not (
+            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+        ):
+            raise WorldError(
+                "sumo-gui cannot start: no display (DISPLAY is not set); run "
+                "without the GUI, or give it a display (e.g. under xvfb-run)"
+            )
+        assert self._work_dir is not None
+        label = f"rdv-sumo-{os.getpid()}-{id(self)}"
+        port = sumolib.miscutils.getFreeSocketPort()
+        args = self._sumo_args(sumo_binary("sumo-gui"), route_files, additional_files)
+        # Started here rather than by traci.start, so that sumo-gui's own output (toolkit and
+        # font warnings) goes to a log file instead of the terminal.
+        log_path = self._work_dir / "sumo-gui.log"
+        self._gui_log = open(log_path, "w", encoding="utf-8")
+        proc = subprocess.Popen(
+            args + ["--remote-port", str(port)],
+            stdout=self._gui_log,
+            stderr=subprocess.STDOUT,
+            env=sumo_env(),
+        )
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):  # traci prints its retries
+                traci.init(port, numRetries=30, label=label, proc=proc)
+        except (traci.exceptions.FatalTraCIError, traci.exceptions.TraCIException, OSError) as exc:
+            proc.kill()
+            proc.wait()
+            self._gui_log.close()
+            detail = " | ".join(log_path.read_text(errors="replace").splitlines()[-3:])
+            raise WorldError(
+                f"sumo-gui could not start ({exc}; {detail or 'no output'}); check "
+                "that a display is available and that sumo-gui runs on this "
+                "machine, or run without the GUI"
+            ) from None
+        return traci.getConnection(label)
+
+    def _stop_simulation(self) -> None:
+        global _running
+        if self._sim is None:
+            return
+        sim, self._sim = self._sim, None
+        self._gui_ids = []
+        try:
+            sim.close()
+        except Exception:  # closing a simulation that already ended must not mask the cause
+            pass
+        if self._gui_log is not None:
+            self._gui_log.close()
+            self._gui_log = None
+        if _running is not None and _running() is self:
+            _running = None
+
+    def add_car(self, vehicle_id: str, type_id: str, depart: str = "now") -> None:
+        """Put a car of vType `type_id` on the target car's route, inserted as the target car
+        is (from rest at the start of the first edge, on the best lane) at `depart` ("now" or
+        a simulation time in s).  The vTypes are TARGET_TYPE and the population's
+        `self.drivers[i].type_id`."""
+        if self._sim is None:
+            raise WorldError("SumoWorld.add_car() called before start() (or after close())")
+        sim = self._sim
+        try:
+            if _ROUTE_ID not in sim.route.getIDList():
+                sim.route.add(_ROUTE_ID, list(self.route_edges))
+            sim.vehicle.add(
+                vehicle_id,
+                _ROUTE_ID,
+                typeID=type_id,
+                depart=depart,
+                departLane="best",
+                departPos="base",
+                departSpeed=f"{self.config.target.depart_speed_mps:g}",
+            )
+        except Exception as exc:  # libsumo/traci TraCIException
+            raise WorldError(
+                f"SUMO rejected car {vehicle_id!r} on the route "
+                f"{self.route_edges[0]} → {self.route_edges[-1]}: {exc}"
+            ) from None
+
+    def _insert_target(self) -> None:
+        self.add_car(TARGET_ID, TARGET_TYPE)
+        self._sim.vehicle.subscribe(TARGET_ID, list(_SUBSCRIPTION))
+
+    def _wait_for_departure(self) -> None:
+        """Step until SUMO has inserted the car (its first edge may be full)."""
+        max_steps = max(1, math.ceil(self.config.target.max_depart_wait_s / self._dt))
+        for _ in range(max_steps):
+            self._sim.simulationStep()
+            if TARGET_ID in self._sim.simulation.getDepartedIDList():
+                self._depart_time_s = float(self._sim.vehicle.getDeparture(TARGET_ID))
+                if self.gui:
+                    self._track_in_gui()
+                return
+        raise WorldError(
+            f"the target car could not enter edge {self.route_edges[0]!r} within "
+            f"{self.config.target.max_depart_wait_s:g} s (the edge is jammed); "
+            "reduce [sumo.demand], choose another origin, or raise "
+            "max_depart_wait_s"
+        )
+
+    def _track_in_gui(self) -> None:
+        try:
+            self._sim.gui.trackVehicle("View #0", TARGET_ID)
+        except Exception:  # following the car is a convenience; views may be named otherwise
+            pass
+
+    def _observe(self) -> Observation:
+        sim = self._sim
+        self._time_s = float(sim.simulation.getTime())
+        if self._last is not None and not self._last.car_active:
+            return replace(
+                self._last, world_time_s=self._time_s, car_time_s=self._time_s - self._depart_time_s
+            )
+        event = self._fault_event()
+        if event and self._last is None:
+            raise WorldError(
+                f"the target car was {event} in the step it departed; choose a longer route"
+            )
+        if event:
+            assert self._last is not None
+            self._last = replace(
+                self._last,
+                world_time_s=self._time_s,
+                car_time_s=self._time_s - self._depart_time_s,
+                car_active=False,
+                event=event,
+            )
+            return self._last
+        res = sim.vehicle.getSubscriptionResults(TARGET_ID)
+        assert self._tracker is not None
+        theta, scale = self._tracker.locate(
+            res[tc.VAR_LANE_ID], res[tc.VAR_LANEPOSITION], res[tc.VAR_DISTANCE]
+        )
+        theta_dot = float(res[tc.VAR_SPEED]) * scale
+        theta_meas, theta_dot_meas = self.measurement.measure(theta, theta_dot, self._noise_rng)
+        x, y = res[tc.VAR_POSITION]
+        self._last = Observation(
+            world_time_s=self._time_s,
+            car_time_s=self._time_s - self._depart_time_s,
+            theta_true_m=float(theta),
+            theta_dot_true_mps=theta_dot,
+            theta_meas_m=float(theta_meas),
+            theta_dot_meas_mps=float(theta_dot_meas),
+            car_xy_m=(float(x), float(y)),
+        )
+        return self._last
+
+    def _forget_removed_target(self) -> bool:
+        """True (and the subscription dropped) when the car has vanished from SUMO."""
+        if TARGET_ID in self._sim.vehicle.getIDList():
+            return False
+        try:
+            self._sim.vehicle.unsubscribe(TARGET_ID)
+        except Exception:  # already unsubscribed
+            pass
+        return True
+
+    def _fault_event(self) -> str:
+        """'arrived', 'teleported' or 'removed' when the car left its route this step, else ''."""
+        sim = self._sim
+        if TARGET_ID in sim.simulation.getArrivedIDList():
+            return "arrived"
+        if TARGET_ID in sim.simulation.getStartingTeleportIDList():
+            return "teleported"
+        # A removed vehicle's subscription comes back empty: no need to scan every vehicle id.
+        res = sim.vehicle.getSubscriptionResults(TARGET_ID)
+        if not res or not res.get(tc.VAR_LANE_ID):
+            return "removed"
+        return ""
+
+
+def _check_seed(seed: int) -> int:
+    if (
+        isinstance(seed, bool)
+        or not isinstance(seed, (int, np.integer))
+        or not (0 <= int(seed) < 2**31)
+    ):
+        raise WorldError(f"the SUMO seed must be an integer in [0, 2^31), got {seed!r}")
+    return int(seed)
+
+
+def _check_time_step(time_step_s: float) -> float:
+    dt = float(time_step_s)
+    # SUMO counts time in milliseconds, so the step must be a whole number of them.
+    if not (0.001 <= dt <= 10.0) or abs(dt * 1000 - round(dt * 1000)) > 1e-6:
+        raise WorldError(
+            f"the time step must be a multiple of 0.001 s in [0.001, 10] s for "
+            f"SUMO, got {time_step_s!r}"
+        )
+    return dt
