@@ -315,3 +315,11 @@ def test_interrupted_cli_run_leaves_only_complete_files(tmp_path, monkeypatch, c
 def test_summary_json_handles_nested_nan():
     text = outputs.summary_json({"bounds": [0.0, float("nan")], "nested": {"x": float("inf")}})
     assert json.loads(text) == {"bounds": [0.0, None], "nested": {"x": None}}
+
+
+def test_the_first_plan_has_exactly_the_warmup_samples(missions):
+    """The paper's initial data: 30 samples before the first plan, then one per step."""
+    res = missions["low", 0]
+    warmup = load_scenario(LOW).mission.warmup_steps
+    assert warmup == 30
+    assert len(res.samples) == warmup + len(res.log) - 1

@@ -295,3 +295,13 @@ def test_home_speed_with_negative_energy_is_still_a_flying_speed():
     # positive for |E| large enough, and (E + √disc)/(md) is then ≤ 0: the UAS never moves.
     v = home_speed_mps(100.0, -500.0, 1.0, 1.0, 14.0)
     assert v > 0.0
+
+
+def test_lateral_offset_is_the_distance_across_the_route():
+    from rdv_sumo.core.path import lateral_offset_m, left_normal
+
+    p = PolylinePath(np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 100.0]]))
+    assert lateral_offset_m(p, 50.0, (50.0, 3.2)) == pytest.approx(3.2)  # left of eastward
+    assert lateral_offset_m(p, 50.0, (53.0, -6.4)) == pytest.approx(-6.4)  # along: ignored
+    assert lateral_offset_m(p, 150.0, (97.0, 150.0)) == pytest.approx(3.0)  # left of northward
+    np.testing.assert_allclose(left_normal(p, 150.0), [-1.0, 0.0])

@@ -344,7 +344,10 @@ def test_default_profile_walks_the_route(berlin_run: dict) -> None:
     world = berlin_run["world"]
     profile = world.default_profile()
     assert isinstance(profile, TabulatedProfile)
-    assert profile.mean(0.0) == pytest.approx(0.0)  # the car starts from rest
+    # The car departs from rest, and the world first reports it one step later (car time
+    # = dt): the profile runs on that same clock.
+    assert profile.t_s[0] == pytest.approx(world.time_step_s)
+    assert profile.mean(world.time_step_s) == pytest.approx(0.0)
     factor = max(d.speed_factor for d in world.drivers)
     assert np.all(profile.mean_mps <= 13.89 * factor * 1.05)
     # Integrating the profile drives the route from the depart position to its end.

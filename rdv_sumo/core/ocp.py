@@ -41,8 +41,9 @@ OUTPUTS = Layout(
 def param_layout(dim: int) -> Layout:
     """Everything that changes between solves, for a basis of `dim` functions: the UAS
     position (m) and energy above the reserve (J), the car's measured θ₀ (m) and clock (s),
-    ψ at that clock, the posterior mean and covariance (row-major), S_L and S_A (m), the cost
-    weights and Var[θ₀] (m²)."""
+    ψ at that clock, the posterior mean and covariance (row-major), S_L and S_A (m), the car's
+    measured offset from the route's centreline (m: the lane it drives in), the cost weights
+    and Var[θ₀] (m²)."""
     return Layout(
         (
             ("x0", 2),
@@ -54,6 +55,7 @@ def param_layout(dim: int) -> Layout:
             ("sigma", dim * dim),
             ("s_land", 2),
             ("s_abort", 2),
+            ("rdv_offset", 2),
             ("w_var", 1),
             ("w_t1", 1),
             ("var0", 1),
@@ -107,7 +109,8 @@ def build_problem(
     psi_r = psi.cumulative_ca(q["car_t0"] + t_r) - q["psi0"]
     theta_r = q["theta0"] + ca.dot(q["mu"], psi_r)
     var = ca.dot(psi_r, ca.mtimes(ca.reshape(q["sigma"], dim, dim), psi_r)) + q["var0"]
-    rdv = path.position_ca(theta_r)
+    # Meet the car, not the centreline: p(θ_R) plus the lane offset it was measured at.
+    rdv = path.position_ca(theta_r) + q["rdv_offset"]
 
     x1 = q["x0"] + v[0] * t[0]
     x2 = x1 + v[1] * t[1]
@@ -134,7 +137,7 @@ def build_problem(
         sd = ca.sqrt(var + 1e-9)  # the offset keeps the derivative finite at zero variance
         g_robust = []
         for sign in (-1.0, 1.0):
-            end = path.position_ca(theta_r + sign * confidence_z * sd)
+            end = path.position_ca(theta_r + sign * confidence_z * sd) + q["rdv_offset"]
             d2 = ca.sumsqr(end - x1)
             d3 = ca.sumsqr(q["s_land"] - end)
             e2 = straight_leg_energy_from_sq_J(d2, t[1], masses[1], alpha)

@@ -138,3 +138,17 @@ class PolylinePath:
         return ca.if_else(
             theta < 0, before, ca.if_else(theta > self.length_m, after, self._spline(theta))
         )
+
+
+def left_normal(path: Path, theta_m: float) -> np.ndarray:
+    """The unit normal to the left of the route at θ, (2,)."""
+    tx, ty = path.tangent(theta_m)
+    return np.array([-ty, tx])
+
+
+def lateral_offset_m(path: Path, theta_m: float, xy_m: tuple[float, float]) -> float:
+    """How far `xy_m` lies to the left of p(θ), across the route (m): the lane a car drives
+    in, measured against its along-route position θ."""
+    return float(
+        (np.asarray(xy_m, dtype=float) - path.position(theta_m)) @ left_normal(path, theta_m)
+    )

@@ -10,7 +10,7 @@ same point, Ipopt from a heuristic guess; every solution is checked against ever
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import casadi as ca
@@ -83,6 +83,7 @@ class PlanInputs:
     car_time_s: float  # car's time since the start of the profile
     posterior: Posterior
     theta0_var_m2: float = 0.0  # variance of θ₀ itself (position measurement noise)
+    rendezvous_offset_m: tuple[float, float] = (0.0, 0.0)  # the car's lane, off p(θ)
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +103,7 @@ class Plan:
     solve_time_s: float
     iterations: int
     committed: bool = False
+    rendezvous_offset_m: np.ndarray = field(default_factory=lambda: np.zeros(2))  # off p(θ_R)
 
     @property
     def decision_time_s(self) -> float:
@@ -177,6 +179,7 @@ class RendezvousPlanner:
             sigma=post.cov,
             s_land=self.uas.landing_m,
             s_abort=self.uas.abort_m,
+            rdv_offset=inputs.rendezvous_offset_m,
             w_var=self._variance_weight,
             w_t1=self.config.decision_time_weight,
             var0=inputs.theta0_var_m2,
@@ -374,4 +377,5 @@ def plan_from_solution(
         elapsed,
         iterations,
         committed,
+        np.array(p[problem.params["rdv_offset"]]),
     )

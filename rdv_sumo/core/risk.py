@@ -42,7 +42,7 @@ def rendezvous_legs_energy_J(
 ) -> np.ndarray:
     """Energy of legs 2 and 3 (PNR → p(θ) → S_L) flown straight in the plan's t₂ and t₃ (J)."""
     x1 = plan.waypoints_m[0]
-    rdv = path.position(np.asarray(theta_m, dtype=float))
+    rdv = path.position(np.asarray(theta_m, dtype=float)) + plan.rendezvous_offset_m
     t2, t3 = plan.durations_s[1], plan.durations_s[2]
     m = uas.segment_masses_kg
     a = uas.hover_coeff_W_per_kg

@@ -11,6 +11,7 @@ The mission sees the car only through the `World` protocol and never asks which 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -21,6 +22,7 @@ from rdv_sumo.core.energy import (
     least_leg_energy_J,
     segment_energy_J,
 )
+from rdv_sumo.core.path import lateral_offset_m, left_normal
 from rdv_sumo.core.planner import Plan, PlanInputs, RendezvousPlanner
 from rdv_sumo.core.profile import HistoricalProfile
 from rdv_sumo.core.pursuit import intercept_velocity
@@ -29,6 +31,8 @@ from rdv_sumo.core.risk import RISK_MEASURES, Decision, RiskConfig, decide
 from rdv_sumo.core.uas import UAS, UASConfig
 from rdv_sumo.mission.records import MissionSummary, Outcome, StepRecord, finite_or_none
 from rdv_sumo.worlds.base import Observation, World
+
+_LATERAL_WINDOW = 10  # observations in the lane-offset mean
 
 Phase = Literal["deciding", "pursuing", "committed", "landing", "aborting", "done"]
 
@@ -127,9 +131,16 @@ class Mission:
         self.theta_var_m2 = theta_var_m2
         self.uas = UAS.at_start(uas_config)
         self.samples: list[tuple[float, float]] = []
+        # The car's measured offset across the route (its lane): a running mean, so the GNSS
+        # noise averages out while a lane change still shows within a few steps.
+        self._lateral_m: deque[float] = deque(maxlen=_LATERAL_WINDOW)
+        self._aim_theta_m: float | None = None  # θ of the last plan's rendezvous
 
     # -- measurements -----------------------------------------------------------------------
     def _learn(self, obs: Observation) -> None:
+        if obs.car_active and obs.car_xy_meas_m is not None:
+            path = self.world.path
+            self._lateral_m.append(lateral_offset_m(path, obs.theta_meas_m, obs.car_xy_meas_m))
         if self.planner.config.variant.learns and obs.car_active:
             h = float(self.profile.mean(obs.car_time_s))
             self.regression.update(h, obs.theta_dot_meas_mps)
@@ -143,7 +154,17 @@ class Mission:
             car_time_s=obs.car_time_s,
             posterior=self.regression.posterior,
             theta0_var_m2=self.theta_var_m2,
+            rendezvous_offset_m=self._rendezvous_offset(obs),
         )
+
+    def _rendezvous_offset(self, obs: Observation) -> tuple[float, float]:
+        """Where the car's lane lies off the centreline at the planned rendezvous (m)."""
+        if not self._lateral_m:
+            return (0.0, 0.0)
+        lateral = sum(self._lateral_m) / len(self._lateral_m)
+        theta = self._aim_theta_m if self._aim_theta_m is not None else obs.theta_meas_m
+        n = left_normal(self.world.path, theta)
+        return (float(lateral * n[0]), float(lateral * n[1]))
 
     # -- flying -----------------------------------------------------------------------------
     def _fly_legs(self, legs: list[_Leg], duration_s: float) -> None:
@@ -182,11 +203,9 @@ class Mission:
         path = self.world.path
         theta, speed = obs.theta_meas_m, obs.theta_dot_meas_mps
         car_velocity = (path.position(theta + speed * ts) - path.position(theta)) / ts
+        # The car as measured, like every other planner sees it (not SUMO's true x/y).
         v, _ = intercept_velocity(
-            self.uas.position_m,
-            np.asarray(obs.car_xy_m, dtype=float),
-            car_velocity,
-            u.max_speed_mps,
+            self.uas.position_m, path.position(theta), car_velocity, u.max_speed_mps
         )
         after = self.uas.position_m + v * ts
         step_J = float(segment_energy_J(v @ v, ts, self.uas.mass_kg, u.hover_coeff_W_per_kg))
@@ -215,8 +234,9 @@ class Mission:
         c = self.config
         ts = c.time_step_s
         log: list[StepRecord] = []
+        # The paper's initial data: `warmup_steps` samples, the last one taken now.  The reset
+        # observation is one step older and is not learned from.
         obs = self.world.reset()
-        self._learn(obs)
         for _ in range(c.warmup_steps):
             obs = self.world.step()
             self._learn(obs)
@@ -287,6 +307,7 @@ class Mission:
                 st.abort(t, f"no feasible rendezvous plan at the start ({plan.status})", [])
             return plan, math.nan
         st.last_plan, st.flown_since_plan = plan, 0.0
+        self._aim_theta_m = plan.rendezvous_theta_m
         rho = RISK_MEASURES[self.risk.measure](
             plan, self.world.path, self.uas_config, self.risk.confidence_z
         )
@@ -329,6 +350,7 @@ class Mission:
         plan = self.planner.solve(self._inputs(obs), committed=True)
         if plan.ok:
             st.commit_plan, st.commit_time = plan, t
+            self._aim_theta_m = plan.rendezvous_theta_m
         elif (
             st.commit_plan is None
             or t - st.commit_time > st.commit_plan.durations_s[1] + self.config.time_step_s

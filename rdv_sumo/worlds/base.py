@@ -21,6 +21,7 @@ class Observation:
     world_time_s: the world's own clock (SUMO's simulation time), s.
     car_time_s: time since the car started along its route, the historical profile's clock, s.
     theta_*: position along the route (m) and speed along it (m/s), true and as measured.
+    car_xy_m is the true position (SUMO's, in its lane), car_xy_meas_m the measured one.
     car_active: False once the car has left the route (arrived, teleported, removed); then
     `event` says which and the θ fields hold the last known values.
     """
@@ -34,6 +35,7 @@ class Observation:
     car_xy_m: tuple[float, float]
     car_active: bool = True
     event: str = ""
+    car_xy_meas_m: tuple[float, float] | None = None  # as the UAS measures it (GNSS), m
 
 
 class World(Protocol):

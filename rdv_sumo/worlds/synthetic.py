@@ -115,6 +115,7 @@ class SyntheticWorld:
         speed = self._speed(self._t)
         theta_m, speed_m = self._measurement.measure(self._theta, speed, self._rng)
         xy = self._path.position(self._theta)
+        xy_m = self._path.position(theta_m)  # the road has no lanes: on the line, as measured
         active = self._theta <= self.config.road_length_m
         return Observation(
             self._t,
@@ -126,6 +127,7 @@ class SyntheticWorld:
             (float(xy[0]), float(xy[1])),
             active,
             "" if active else "arrived",
+            (float(xy_m[0]), float(xy_m[1])),
         )
 
     def default_profile(self) -> HistoricalProfile:

@@ -491,10 +491,14 @@ def walk_profile(
     depart_speed_mps: float = 0.0,
     step_m: float = 1.0,
     sample_s: float = 1.0,
+    clock_offset_s: float = 0.0,
 ) -> TabulatedProfile:
     """θ̇_h(t): drive the route at the speed limits × mean speed factor, from rest at the depart
     position, accelerating and braking at the given rates for slower lanes (junction turns).
     Ignores traffic lights and other cars; std = speed-factor spread × speed.  m/s, s.
+    `clock_offset_s` is the car time at which the world reports the depart state (one step:
+    the first observation comes after the step the car departs in), so profile and car share
+    one clock.
     """
     if geometry.length_m - depart_theta_m < 2.0 * step_m:  # a route hardly longer than the car
         return TabulatedProfile(np.array([0.0, sample_s]), np.zeros(2), np.zeros(2))
@@ -513,7 +517,7 @@ def walk_profile(
     grid = np.arange(0.0, t[-1] + sample_s, sample_s)
     mean = np.interp(grid, t, v)
     std = speed_factor_std / max(speed_factor_mean, 1e-9) * mean
-    return TabulatedProfile(grid, mean, std)
+    return TabulatedProfile(grid + clock_offset_s, mean, std)
 
 
 def _speed_limits_on_path(geometry: RouteGeometry, theta: np.ndarray) -> np.ndarray:

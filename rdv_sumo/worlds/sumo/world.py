@@ -78,7 +78,7 @@ _SUBSCRIPTION = (
     tc.VAR_POSITION,
 )
 # Independent random streams derived from the one mission seed.
-_STREAM_DRIVERS, _STREAM_ROUTE, _STREAM_NOISE = 1, 2, 3
+_STREAM_DRIVERS, _STREAM_ROUTE, _STREAM_NOISE, _STREAM_XY_NOISE = 1, 2, 3, 4
 
 _running: weakref.ref[SumoWorld] | None = None  # libsumo holds one simulation per process
 
@@ -144,6 +144,7 @@ class SumoWorld:
         self._files: tuple[list[pathlib.Path], list[pathlib.Path]] | None = None
         self._tracker: RouteTracker | None = None
         self._noise_rng = np.random.default_rng([self.seed, _STREAM_NOISE])
+        self._xy_noise_rng = np.random.default_rng([self.seed, _STREAM_XY_NOISE])
         self._last: Observation | None = None
         self._depart_time_s = math.nan
         self._time_s = 0.0
@@ -197,6 +198,7 @@ class SumoWorld:
             self._insert_target()
             self._tracker = RouteTracker(self.geometry)
             self._noise_rng = np.random.default_rng([self.seed, _STREAM_NOISE])
+            self._xy_noise_rng = np.random.default_rng([self.seed, _STREAM_XY_NOISE])
             self._last, self._depart_time_s = None, math.nan
             self._wait_for_departure()
             obs = self._observe()
@@ -234,6 +236,7 @@ class SumoWorld:
             self.config.drivers.decel_mps2,
             depart_theta,
             self.config.target.depart_speed_mps,
+            clock_offset_s=self.time_step_s,
         )
 
     def render(self, uas_xy_m: tuple[float, float], waypoints_m: list[tuple[float, float]]) -> None:
@@ -549,6 +552,8 @@ class SumoWorld:
         theta_dot = float(res[tc.VAR_SPEED]) * scale
         theta_meas, theta_dot_meas = self.measurement.measure(theta, theta_dot, self._noise_rng)
         x, y = res[tc.VAR_POSITION]
+        # GNSS-like: the same position noise on x and y, from a stream of its own.
+        ex, ey = self.measurement.position_noise_std_m * self._xy_noise_rng.standard_normal(2)
         self._last = Observation(
             world_time_s=self._time_s,
             car_time_s=self._time_s - self._depart_time_s,
@@ -557,6 +562,7 @@ class SumoWorld:
             theta_meas_m=float(theta_meas),
             theta_dot_meas_mps=float(theta_dot_meas),
             car_xy_m=(float(x), float(y)),
+            car_xy_meas_m=(float(x + ex), float(y + ey)),
         )
         return self._last
 
