@@ -352,3 +352,26 @@ def test_planner_config_flags():
     assert PlannerConfig(kind="prior_only").variant.decision_rule == "nominal"
     assert PlannerConfig(kind="risk_neutral").variant.decision_rule == "nominal"
     assert PlannerConfig(kind="robust").variant.decision_rule == "worst_case"
+
+
+def test_an_unreachable_rendezvous_is_called_infeasible():
+    blr, _ = warm_regression(0)
+    planner = make_planner()
+    inputs = dataclasses.replace(first_inputs(blr), energy_available_J=50.0)  # 50 J: hover 50 s
+    plan = planner.solve(inputs)
+    assert not plan.ok and plan.failure == "infeasible", plan.status
+    assert plan.status.startswith("infeasible: rows violated by")
+
+
+def test_a_solver_that_fails_on_a_feasible_problem_is_called_a_solver_failure(monkeypatch):
+    blr, _ = warm_regression(0)
+    planner = make_planner()
+
+    def broken(**kwargs):
+        raise RuntimeError("qpsol failed")  # as CasADi raises from deep inside
+
+    monkeypatch.setattr(planner, "_reference", broken)
+    monkeypatch.setattr(planner, "_solver", broken)
+    plan = planner.solve(first_inputs(blr))
+    assert not plan.ok and plan.failure == "solver", plan.status
+    assert plan.status.startswith("solver failure: a feasible point exists")

@@ -201,3 +201,61 @@ def make_solver(problem: Problem, solver: str, max_iterations: int = 100) -> ca.
         "error_on_fail": False,
     }
     return ca.nlpsol("rdv_ipopt", "ipopt", problem.nlp, opts)
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """Phase 1 of the problem: the least total violation of its rows over the same box, as an
+    NLP in (z, s_lo, s_hi) with lbg − s_lo ≤ g ≤ ubg + s_hi and s ≥ 0 (Ipopt, built on demand).
+    A rendezvous is infeasible when this stays above a tolerance from every start."""
+
+    solver: ca.Function
+    n_z: int
+    n_rows: int
+
+    def violation(
+        self,
+        z0: np.ndarray,
+        p: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        lbg: np.ndarray,
+        ubg: np.ndarray,
+    ) -> float:
+        """The least largest row violation found from `z0` (inf when the solver raises)."""
+        n = self.n_rows
+        lo = np.where(np.isfinite(lbg), lbg, -1e20)
+        hi = np.where(np.isfinite(ubg), ubg, 1e20)
+        x0 = np.concatenate([z0, np.zeros(2 * n)])
+        try:
+            sol = self.solver(
+                x0=x0,
+                p=p,
+                lbx=np.concatenate([lbx, np.zeros(2 * n)]),
+                ubx=np.concatenate([ubx, np.full(2 * n, np.inf)]),
+                lbg=np.concatenate([lo, np.full(n, -np.inf)]),
+                ubg=np.concatenate([np.full(n, np.inf), hi]),
+            )
+        except RuntimeError:
+            return float("inf")
+        slack = sol["x"].full().ravel()[self.n_z :]
+        return float(np.max(slack, initial=0.0))
+
+
+def build_feasibility(problem: Problem) -> Feasibility:
+    """The phase-1 problem of `problem` (see `Feasibility`)."""
+    z, p, g = problem.nlp["x"], problem.nlp["p"], problem.nlp["g"]
+    n = int(g.numel())
+    s_lo, s_hi = ca.SX.sym("s_lo", n), ca.SX.sym("s_hi", n)
+    nlp = {
+        "x": ca.vertcat(z, s_lo, s_hi),
+        "p": p,
+        "f": ca.sum1(s_lo) + ca.sum1(s_hi),
+        "g": ca.vertcat(g + s_lo, g - s_hi),
+    }
+    opts = {
+        "ipopt": {"print_level": 0, "tol": 1e-10, "max_iter": 500, "sb": "yes"},
+        "print_time": False,
+        "error_on_fail": False,
+    }
+    return Feasibility(ca.nlpsol("rdv_phase1", "ipopt", nlp, opts), int(z.numel()), n)

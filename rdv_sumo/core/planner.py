@@ -9,6 +9,7 @@ same point, Ipopt from a heuristic guess; every solution is checked against ever
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -20,7 +21,9 @@ from rdv_sumo.core.ocp import (
     DECISION,
     N_SEG,
     OUTPUTS,
+    Feasibility,
     Problem,
+    build_feasibility,
     build_problem,
     make_solver,
 )
@@ -104,6 +107,7 @@ class Plan:
     iterations: int
     committed: bool = False
     rendezvous_offset_m: np.ndarray = field(default_factory=lambda: np.zeros(2))  # off p(θ_R)
+    failure: str = ""  # for a plan that is not ok: "infeasible" or "solver"
 
     @property
     def decision_time_s(self) -> float:
@@ -160,6 +164,7 @@ class RendezvousPlanner:
             flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}
             for flag, b in self._bounds.items()
         }
+        self._feasibility: Feasibility | None = None  # phase 1, built at the first failure
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._warm_committed = False
         self._warm_time_s = 0.0
@@ -205,8 +210,11 @@ class RendezvousPlanner:
         return lbx, ubx, lbg, ubg, lo - _slack(lo), hi + _slack(hi)
 
     # -- initial guess ----------------------------------------------------------------------
-    def initial_guess(self, inputs: PlanInputs, committed: bool = False) -> np.ndarray:
-        """A feasible-looking start: meet the predicted car at the earliest comfortable time."""
+    def initial_guess(
+        self, inputs: PlanInputs, committed: bool = False, reach_fraction: float = 0.6
+    ) -> np.ndarray:
+        """A feasible-looking start: meet the predicted car at the earliest time it can be
+        reached at `reach_fraction` of the top speed."""
         c, u = self.config, self.uas
         x0 = np.asarray(inputs.uas_xy_m, dtype=float)
         t_grid = np.arange(2 * c.dwell_time_s, c.horizon_s, 1.0)
@@ -215,7 +223,7 @@ class RendezvousPlanner:
         )
         rdv = self.path.position(inputs.theta0_m + psi_g @ inputs.posterior.mean)
         reach = np.hypot(*(rdv - x0).T) / t_grid
-        ok = np.nonzero(reach <= 0.6 * u.max_speed_mps)[0]
+        ok = np.nonzero(reach <= reach_fraction * u.max_speed_mps)[0]
         k = int(ok[0]) if len(ok) else len(t_grid) - 1
         t_r, x_r = float(t_grid[k]), rdv[k]
         frac = 0.0 if committed else 0.3
@@ -277,15 +285,64 @@ class RendezvousPlanner:
                 self._warm_time_s = inputs.car_time_s
                 self._warm_source = name
                 break
-        if plan is None:  # every attempt raised
-            plan = self._failed_plan(inputs, committed, elapsed)
+        if plan is None or not plan.ok:
+            plan = self._failed(plan, inputs, committed, elapsed, bounds, attempts)
         return plan
 
-    def _failed_plan(self, inputs: PlanInputs, committed: bool, elapsed: float) -> Plan:
-        z = self.initial_guess(inputs, committed)
-        return plan_from_solution(
-            self.problem, z, self.parameters(inputs), False, "solver raised", elapsed, 0, committed
+    def _failed(
+        self,
+        plan: Plan | None,
+        inputs: PlanInputs,
+        committed: bool,
+        elapsed: float,
+        bounds: dict,
+        attempts: list[tuple[str, dict | None]],
+    ) -> Plan:
+        """No attempt gave a feasible plan: tell an infeasible rendezvous from a failed solver.
+
+        Infeasible means the phase-1 problem (least row violation) stays above the feasibility
+        tolerance from the warm start and from two cold starts; anything else is a solver
+        failure, and the plan's status says which.
+        """
+        t_start = time.perf_counter()
+        if self._feasibility is None:
+            self._feasibility = build_feasibility(self.problem)
+        starts = [a[1]["x0"] for a in attempts if a[1] is not None][:1]  # the warm start
+        starts += [self.initial_guess(inputs, committed, f) for f in (0.6, 0.3)]
+        b = self._bounds[committed]
+        p = bounds["p"]
+        violation = min(
+            self._feasibility.violation(np.asarray(z0, dtype=float).ravel(), p, *b[:4])
+            for z0 in starts
         )
+        elapsed += time.perf_counter() - t_start
+        last = plan.status if plan is not None else "every attempt raised"
+        if violation > _FEAS_TOL:
+            failure, status = (
+                "infeasible",
+                (
+                    f"infeasible: rows violated by {violation:.3g} at least, from {len(starts)} "
+                    f"starts ({last})"
+                ),
+            )
+        else:
+            failure, status = "solver", f"solver failure: a feasible point exists ({last})"
+        plan_z = (
+            DECISION.pack(v=plan.velocities_mps.ravel(), t=plan.durations_s)
+            if plan is not None
+            else self.initial_guess(inputs, committed)
+        )
+        failed = plan_from_solution(
+            self.problem,
+            plan_z,
+            p,
+            False,
+            status,
+            elapsed,
+            plan.iterations if plan is not None else 0,
+            committed,
+        )
+        return dataclasses.replace(failed, failure=failure)
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from the heuristic guess)."""

@@ -300,11 +300,11 @@ class Mission:
             if st.last_plan is not None:
                 st.abort(
                     t,
-                    f"planner failed ({plan.status}); flying the last safe abort path",
+                    f"planner: {plan.status}; flying the last safe abort path",
                     self._abort_legs(st.last_plan, st.flown_since_plan),
                 )
             else:
-                st.abort(t, f"no feasible rendezvous plan at the start ({plan.status})", [])
+                st.abort(t, f"no rendezvous plan at the start: {plan.status}", [])
             return plan, math.nan
         st.last_plan, st.flown_since_plan = plan, 0.0
         self._aim_theta_m = plan.rendezvous_theta_m
@@ -356,7 +356,7 @@ class Mission:
             or t - st.commit_time > st.commit_plan.durations_s[1] + self.config.time_step_s
         ):
             # No new plan and the last one's rendezvous time has passed without a capture.
-            st.phase, st.reason, st.legs = "aborting", f"rendezvous lost ({plan.status})", []
+            st.phase, st.reason, st.legs = "aborting", f"rendezvous lost: {plan.status}", []
         return plan
 
     def _act(self, plan: Plan | None, t: float, st: _State) -> None:
