@@ -20,6 +20,7 @@ from rdv_sumo.errors import UserError
 from rdv_sumo.mission.loop import Mission, MissionResult
 from rdv_sumo.mission.profiles import prior_for_mission, profile_for_mission
 from rdv_sumo.mission.records import MissionSummary
+from rdv_sumo.mission.run_files import run_files
 from rdv_sumo.mission.scenario import Scenario
 from rdv_sumo.worlds.base import World, WorldError
 from rdv_sumo.worlds.registry import WORLDS
@@ -111,7 +112,8 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
 
 
 def run_scenario(scenario: Scenario, seed: int | None = None, gui: bool = False) -> MissionResult:
-    """Build the world and the mission, fly it, close the world.
+    """Build the world and the mission, fly it, close the world.  The result carries the
+    run-folder files that describe the flight (`run_files`: scenario.json, route.parquet).
 
     A scenario that cannot be built or run (a bad edge id, a route that does not connect, a
     start off the map, a missing profile) gives outcome "error" with the reason: no traceback.
@@ -122,8 +124,10 @@ def run_scenario(scenario: Scenario, seed: int | None = None, gui: bool = False)
     try:
         world = make_world(scenario, seed, gui)
         profile = load_profile(scenario, world)
-        result = build_mission(scenario, world, profile).run()
+        mission = build_mission(scenario, world, profile)
+        result = mission.run()
         report = world.summary()
+        result.run_files = run_files(scenario, seed, world, mission.uas_config)
     except UserError as err:
         return MissionResult(MissionSummary(outcome="error", reason=str(err), **head))
     finally:

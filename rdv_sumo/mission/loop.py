@@ -90,12 +90,15 @@ class _State:
 @dataclass
 class MissionResult:
     """record: the summary (summary.json); log: one record per step; samples: the
-    (θ̇_h, θ̇_meas) pairs learned from (m/s); posteriors: at the decision and at the end."""
+    (θ̇_h, θ̇_meas) pairs learned from (m/s); posteriors: at the decision and at the end;
+    run_files: the further run-folder files by name (scenario.json, route.parquet; see
+    `rdv_sumo.mission.run_files`), empty when the mission did not fly."""
 
     record: MissionSummary
     log: list[StepRecord] = field(default_factory=list)
     samples: list[tuple[float, float]] = field(default_factory=list)
     posteriors: dict[str, Posterior] = field(default_factory=dict)
+    run_files: dict[str, Any] = field(default_factory=dict)
 
     @property
     def summary(self) -> dict[str, Any]:
@@ -434,6 +437,11 @@ class Mission:
             legs = dict.fromkeys(
                 ("t1_s", "E1_J", "t2_s", "E2_J", "t3_s", "E3_J", "t4_s", "E4_J"), nan
             )
+        waypoints = {
+            f"wp{i + 1}_{axis}_m": float(plan.waypoints_m[i][a]) if plan else nan
+            for i in range(4)
+            for a, axis in enumerate("xy")
+        }
         return StepRecord(
             time_s=t,
             world_time_s=obs.world_time_s,
@@ -455,6 +463,7 @@ class Mission:
             solver_status=plan.status if plan else "",
             solve_time_ms=plan.solve_time_s * 1e3 if plan else nan,
             **legs,
+            **waypoints,
         )
 
 

@@ -56,7 +56,8 @@ class MissionSummary:
 @dataclass(frozen=True)
 class StepRecord:
     """One step of the loop: the state at its start (when the observation was taken and the
-    plan made) and the phase the step was flown in.  NaN where there was no plan."""
+    plan made) and the phase the step was flown in.  NaN where there was no plan.  wp1…wp4 are
+    the plan's waypoints (PNR, RDV, landing S_L, abort S_A) in world metres."""
 
     time_s: float
     world_time_s: float
@@ -85,6 +86,14 @@ class StepRecord:
     E3_J: float
     t4_s: float
     E4_J: float
+    wp1_x_m: float
+    wp1_y_m: float
+    wp2_x_m: float
+    wp2_y_m: float
+    wp3_x_m: float
+    wp3_y_m: float
+    wp4_x_m: float
+    wp4_y_m: float
 
 
 def finite_or_none(x: float | None) -> float | None:
