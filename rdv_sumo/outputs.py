@@ -1,4 +1,5 @@
-"""Writing results: summary.json, log.parquet and figures, each atomically.
+"""Writing results: summary.json, log.parquet, the run folder's other files and figures, each
+atomically.
 
 Every file is written to a temporary name in the same directory and renamed into place, so an
 interrupted run leaves either the old file or the new one, never half of one.
@@ -69,11 +70,15 @@ def write_table(path: Path, rows: list[dict[str, Any]] | pd.DataFrame) -> None:
 
 
 def write_figure(path: Path, figure: Any) -> None:
+    """Save at the figure's own resolution (the shared style's, `rdv_sumo.viz.style`)."""
     with atomic_path(path) as tmp:
-        figure.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=110, bbox_inches="tight")
+        figure.savefig(
+            tmp, format=path.suffix.lstrip(".") or "png", dpi="figure", bbox_inches="tight"
+        )
 
 
-RUN_FIGURES = ("energy.png", "distance.png", "fit.png")
+RUN_FIGURES = ("energy.png", "distance.png", "fit.png", "map.png")
+RUN_FILES = ("scenario.json", "route.parquet")  # see rdv_sumo.mission.run_files
 
 
 def write_run(
@@ -81,17 +86,26 @@ def write_run(
     summary: dict[str, Any],
     log: list[dict[str, Any]],
     figures: dict[str, Any] | None = None,
+    files: dict[str, Any] | None = None,
 ) -> list[str]:
     """The outputs of one mission: the log first and the summary last, so a summary on disk
-    always has its log beside it.  Files of an earlier run that this one does not write are
-    removed, so none can pass for this run's.  Returns the names written."""
+    always has its log beside it.  `files` maps further file names to their content (a dict
+    for .json, a table for .parquet), written with the log.  Files of an earlier run that this
+    one does not write are removed, so none can pass for this run's.  Returns the names
+    written."""
     out_dir.mkdir(parents=True, exist_ok=True)
     figures = figures or {}
     written = []
     if log:
         write_table(out_dir / "log.parquet", log)
         written.append("log.parquet")
-    for name in ("log.parquet", *RUN_FIGURES):
+        for name, content in (files or {}).items():
+            if name.endswith(".json"):
+                write_summary(out_dir / name, content)
+            else:
+                write_table(out_dir / name, content)
+            written.append(name)
+    for name in ("log.parquet", *RUN_FILES, *RUN_FIGURES):
         if name not in written and name not in figures:
             (out_dir / name).unlink(missing_ok=True)
     for name, fig in figures.items():

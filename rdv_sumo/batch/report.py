@@ -17,6 +17,9 @@ keys: differences of the rates in percentage points (reference − alternative) 
 Writes into DIR/report (or --out): report.txt (the printed text), groups.csv, comparison.csv,
 rates_by_<key>.png (the rates against each grouping key) and rho_at_decision.png (ρ at the
 decision against the outcome, with the risk threshold).
+
+This module is the statistics, the tables and the data of each figure (`rates_data`,
+`rho_data`); `rdv_sumo.viz.report` draws the figures from that data in the shared style.
 """
 
 from __future__ import annotations
@@ -37,7 +40,6 @@ from rdv_sumo.outputs import atomic_path, canonical_json, write_figure
 
 OUTCOMES = ("rendezvous", "abort", "failure")
 LABELS = {"rendezvous": "success", "abort": "abort", "failure": "failure"}
-COLORS = {"rendezvous": "tab:green", "abort": "tab:orange", "failure": "tab:red"}
 DEFAULT_REFERENCE = ("planner.kind", "risk_aware")
 Z95 = 1.959963984540054
 _MISSING = "(base)"  # a case that does not set the key keeps the base scenario's value
@@ -402,16 +404,8 @@ def format_comparison(
 
 
 # ----------------------------------------------------------------------------------------------
-# Figures
+# Figure data (drawn by rdv_sumo.viz.report: the numbers here, the look there)
 # ----------------------------------------------------------------------------------------------
-
-
-def _figure(ncols: int, width: float = 4.2, height: float = 3.4, sharey: bool = True) -> Any:
-    from matplotlib.figure import Figure  # no pyplot: no global state, Agg canvas
-
-    fig = Figure(figsize=(width * ncols, height), layout="constrained")
-    axes = fig.subplots(1, ncols, squeeze=False, sharey=sharey)[0]
-    return fig, axes
 
 
 def _facet_key(by: Sequence[str], exclude: str, rows: pd.DataFrame) -> str | None:
@@ -423,77 +417,55 @@ def _facet_key(by: Sequence[str], exclude: str, rows: pd.DataFrame) -> str | Non
     return candidates[0] if candidates else None
 
 
-def rates_figure(
+def _facets(
+    rows: pd.DataFrame,
+    facet: str | None,
+    labels: dict[str, dict[Any, str]],
+    meta: dict[str, Any] | None,
+) -> list[tuple[str, pd.DataFrame]]:
+    """(panel title, rows) per value of the facet key, in sweep order; one untitled panel
+    without a facet key."""
+    frames = split_groups(rows, [facet] if facet else [], meta).frames
+    return [
+        (f"{facet} = {labels[facet].get(v[0], _fmt_value(v[0]))}" if facet else "", sub)
+        for v, sub in frames
+    ]
+
+
+def rates_data(
     rows: pd.DataFrame,
     key: str,
     by: Sequence[str],
     labels: dict[str, dict[Any, str]],
     meta: dict[str, Any] | None = None,
-) -> Any:
-    """Success / abort / failure rates (Wilson 95 %) against one key, a panel per facet."""
+) -> pd.DataFrame:
+    """The rates figure against one key: a line per panel (a value of the facet key), value of
+    `key` and outcome, in drawing order, with the rate and its Wilson 95 % interval (NaN where
+    no mission of the value ran)."""
     facet = _facet_key(by, key, rows)
-    facets = split_groups(rows, [facet] if facet else [], meta).frames
-    fig, axes = _figure(len(facets), width=max(4.2, 0.9 * rows[key].nunique() + 1.5))
     order = _value_order(rows, meta, key)
-    for ax, (fvalues, sub) in zip(axes, facets):
-        present = [v for v in order if v in set(sub[key].map(_normalise))]
-        x = np.arange(len(present))
-        width = 0.26
-        for j, o in enumerate(OUTCOMES):
-            rates, lows, highs = [], [], []
-            for v in present:
-                part = sub[sub[key].map(_normalise) == v]
-                counts, valid, _ = _outcome_counts(part)
+    records = []
+    for panel, sub in _facets(rows, facet, labels, meta):
+        values = sub[key].map(_normalise)
+        for v in [v for v in order if v in set(values)]:
+            counts, valid, _ = _outcome_counts(sub[values == v])
+            for o in OUTCOMES:
                 lo, hi = wilson_interval(counts[o], valid)
-                p = counts[o] / valid if valid else math.nan
-                rates.append(p)
-                lows.append(max(0.0, p - lo) if valid else 0.0)
-                highs.append(max(0.0, hi - p) if valid else 0.0)
-            ax.bar(
-                x + (j - 1) * width,
-                rates,
-                width,
-                color=COLORS[o],
-                label=LABELS[o],
-                yerr=[lows, highs],
-                capsize=2,
-                error_kw={"lw": 0.8},
-            )
-        ax.set_xticks(
-            x,
-            [labels[key].get(v, _fmt_value(v)) for v in present],
-            rotation=30 if len(present) > 3 else 0,
-            ha="right" if len(present) > 3 else "center",
-        )
-        ax.set_ylim(0, 1.05)
-        ax.set_xlabel(key)
-        if facet:
-            ax.set_title(
-                f"{facet} = {labels[facet].get(fvalues[0], _fmt_value(fvalues[0]))}", fontsize=9
-            )
-        ax.grid(axis="y", alpha=0.3)
-    axes[0].set_ylabel("rate (95 % Wilson interval)")
-    _legend(fig, axes)
-    return fig
-
-
-def _legend(fig: Any, axes: Sequence[Any], order: Sequence[str] = ()) -> None:
-    """One legend above the panels, each label once, `order` first."""
-    found: dict[str, Any] = {}
-    for ax in axes:
-        for handle, label in zip(*ax.get_legend_handles_labels()):
-            found.setdefault(label, handle)
-    seen = {k: found[k] for k in order if k in found}
-    seen.update({k: v for k, v in found.items() if k not in seen})
-    if seen:
-        fig.legend(
-            list(seen.values()),
-            list(seen),
-            loc="outside upper center",
-            ncols=min(len(seen), 6),
-            fontsize=8,
-            frameon=False,
-        )
+                records.append(
+                    {
+                        "panel": panel,
+                        "value": labels[key].get(v, _fmt_value(v)),
+                        "outcome": o,
+                        "outcome_label": LABELS[o],
+                        "ran": valid,
+                        "rate": counts[o] / valid if valid else math.nan,
+                        "lo": lo,
+                        "hi": hi,
+                    }
+                )
+    return pd.DataFrame.from_records(
+        records, columns=["panel", "value", "outcome", "outcome_label", "ran", "rate", "lo", "hi"]
+    )
 
 
 def _task_value(meta: dict[str, Any] | None, task: dict[str, Any], dotted: str) -> Any:
@@ -510,76 +482,55 @@ def _task_value(meta: dict[str, Any] | None, task: dict[str, Any], dotted: str) 
     return node
 
 
-def rho_figure(
+@dataclass(frozen=True)
+class RhoData:
+    """The ρ-at-decision figure.  points: one line per mission that decided (panel, series,
+    outcome, rho_J), in drawing order; panels: one line per panel (panel, threshold_J: the risk
+    threshold where one value holds for the panel's missions, else NaN); series: the values of
+    the colour key, in legend order (one unnamed series without a colour key)."""
+
+    points: pd.DataFrame
+    panels: pd.DataFrame
+    series: tuple[str, ...]
+    outcomes: tuple[str, ...] = OUTCOMES
+
+
+def rho_data(
     rows: pd.DataFrame,
     by: Sequence[str],
     color_key: str | None,
     labels: dict[str, dict[Any, str]],
     meta: dict[str, Any] | None = None,
-) -> Any:
-    """ρ at the decision against the outcome; a colour per value of `color_key`, a panel per
-    facet; the risk threshold as a dashed line where one value holds for the panel."""
+) -> RhoData:
+    """ρ at the decision against the outcome; a series per value of `color_key`, a panel per
+    value of the facet key."""
     facet = _facet_key(by, color_key or "", rows)
-    facets = split_groups(rows, [facet] if facet else [], meta).frames
-    fig, axes = _figure(len(facets), width=4.6, height=3.8, sharey=False)
     colours = _value_order(rows, meta, color_key) if color_key else [None]
-    cmap = [
-        "tab:blue",
-        "tab:orange",
-        "tab:green",
-        "tab:red",
-        "tab:purple",
-        "tab:brown",
-        "tab:pink",
-        "tab:gray",
-        "tab:olive",
-        "tab:cyan",
-    ]
+    series = tuple(labels[color_key].get(v, _fmt_value(v)) if color_key else "" for v in colours)
     thresholds = {}
     if meta:
         for t in meta["tasks"]:
             thresholds[t["task_id"]] = _task_value(meta, t, "risk.max_risk_J")
-    rng = np.random.default_rng(0)
-    cats = list(OUTCOMES)
-    for ax, (fvalues, sub) in zip(axes, facets):
-        sub = sub[sub["outcome"].isin(cats)]
-        n_col = max(1, len(colours))
-        width = 0.8 / n_col
-        for ci, cv in enumerate(colours):
+    points, panels = [], []
+    for panel, sub in _facets(rows, facet, labels, meta):
+        sub = sub[sub["outcome"].isin(OUTCOMES)]
+        for label, cv in zip(series, colours):
             part = sub if color_key is None else sub[sub[color_key].map(_normalise) == cv]
             rho = pd.to_numeric(part["rho_at_decision_J"], errors="coerce")
             ok = rho.notna()
-            if not ok.any():
-                continue
-            xs = np.array([cats.index(o) for o in part["outcome"][ok]], dtype=float)
-            xs += (ci - (n_col - 1) / 2) * width + rng.uniform(-0.35, 0.35, len(xs)) * width
-            label = labels[color_key].get(cv, _fmt_value(cv)) if color_key else None
-            ax.scatter(
-                xs,
-                rho[ok],
-                s=12,
-                alpha=0.75,
-                color=cmap[ci % len(cmap)],
-                label=label,
-                edgecolors="none",
-            )
-        values = {thresholds.get(t) for t in sub["task_id"]} - {None}
-        if len(values) == 1:
-            ax.axhline(values.pop(), color="k", ls="--", lw=1, label="threshold")
-        ax.set_xticks(range(len(cats)), cats)
-        ax.set_xlim(-0.6, len(cats) - 0.4)
-        ax.set_ylim(bottom=0.0)
-        ax.set_xlabel("outcome")
-        if facet:
-            ax.set_title(
-                f"{facet} = {labels[facet].get(fvalues[0], _fmt_value(fvalues[0]))}", fontsize=9
-            )
-        ax.grid(axis="y", alpha=0.3)
-        ax.set_ylabel("ρ at the decision (J)")
-    _legend(
-        fig, axes, [labels[color_key].get(v, _fmt_value(v)) for v in colours] if color_key else ()
+            for outcome, value in zip(part["outcome"][ok], rho[ok]):
+                points.append(
+                    {"panel": panel, "series": label, "outcome": outcome, "rho_J": float(value)}
+                )
+        values = {thresholds.get(t) for t in sub["task_id"]} - {None} if "task_id" in sub else set()
+        panels.append(
+            {"panel": panel, "threshold_J": float(values.pop()) if len(values) == 1 else math.nan}
+        )
+    return RhoData(
+        pd.DataFrame.from_records(points, columns=["panel", "series", "outcome", "rho_J"]),
+        pd.DataFrame.from_records(panels, columns=["panel", "threshold_J"]),
+        series,
     )
-    return fig
 
 
 # ----------------------------------------------------------------------------------------------
@@ -684,15 +635,19 @@ def build_report(
             comparison.to_csv(tmp, index=False)
         files.append(rdir / "comparison.csv")
     if figures:
+        from rdv_sumo.viz.report import rates_figure, rho_figure  # matplotlib only when drawn
+
         figs: dict[str, Any] = {}
         for key in keys or []:
-            figs[f"rates_by_{_safe_name(key)}.png"] = rates_figure(rows, key, keys, labels, meta)
+            data = rates_data(rows, key, keys, labels, meta)
+            figs[f"rates_by_{_safe_name(key)}.png"] = rates_figure(data, key)
         if not keys:
-            figs["rates.png"] = rates_figure(
-                rows.assign(all="all"), "all", [], {**labels, "all": {"all": "all"}}, meta
-            )
+            everything = rows.assign(all="all")
+            data = rates_data(everything, "all", [], {**labels, "all": {"all": "all"}}, meta)
+            figs["rates.png"] = rates_figure(data, "all")
         color = reference[0] if reference is not None else (keys[0] if keys else None)
-        figs["rho_at_decision.png"] = rho_figure(rows, keys, color, labels, meta)
+        rho = rho_data(rows, keys, color, labels, meta)
+        figs["rho_at_decision.png"] = rho_figure(rho.points, rho.panels, rho.series, rho.outcomes)
         for name, fig in figs.items():
             write_figure(rdir / name, fig)
             files.append(rdir / name)

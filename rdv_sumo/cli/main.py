@@ -1,4 +1,5 @@
-"""The `rdv-sumo` command line: run | scenarios | networks | history | batch | report."""
+"""The `rdv-sumo` command line: run | scenarios | networks | history | batch | report | animate |
+export."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from rdv_sumo.cli import batch, history, report
+from rdv_sumo.cli import batch, history, report, viz
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.build import run_scenario
 from rdv_sumo.mission.scenario import (
@@ -55,7 +56,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     result = run_scenario(scenario, seed, gui=args.gui)
     figures = {}
     if result.log and not args.no_figures:
+        from rdv_sumo.viz.map import map_figure
         from rdv_sumo.viz.mission import mission_figures
+        from rdv_sumo.viz.rundata import RunData
 
         figures = mission_figures(
             result,
@@ -63,7 +66,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             scenario.risk.max_risk_J,
             scenario.uas.reserve_energy_J,
         )
-    written = write_run(out, result.summary, result.log, figures)
+        figures["map.png"] = map_figure(
+            RunData.from_memory(result.summary, result.log, result.run_files)
+        )
+    written = write_run(out, result.summary, result.log, figures, result.run_files)
     print(human_summary(result.summary))
     if result.summary["outcome"] == "error":
         print(f"rdv-sumo: error: {result.summary['reason']}", file=sys.stderr)
@@ -127,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     nets = sub.add_parser("networks", help="list the named road networks")
     nets.set_defaults(func=cmd_networks)
 
-    for module in (history, batch, report):
+    for module in (history, batch, report, viz):
         module.add_cli(sub)
     return parser
 
