@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,6 +21,7 @@ from rdv_sumo.mission.scenario import (
 )
 from rdv_sumo.outputs import write_run
 from rdv_sumo.shipped import shipped_scenarios
+from rdv_sumo.worlds.sumo import demand_cache
 
 
 def _fmt(value: object, unit: str = "", digits: int = 1) -> str:
@@ -129,13 +131,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     for module in (history, batch, report):
         module.add_cli(sub)
+    for name in ("run", "history", "batch"):  # the commands that generate SUMO demand
+        sub.choices[name].add_argument(
+            "--no-cache",
+            action="store_true",
+            help="regenerate the background demand and routes instead of reusing them from "
+            "~/.cache/rdv-sumo/demand (or $RDV_SUMO_CACHE/demand)",
+        )
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # --no-cache is the environment variable RDV_SUMO_NO_CACHE for the command's time, so that
+    # local worker processes inherit it; batch tasks also carry it (Task.no_cache) to Dask.
+    off = demand_cache.disabled() if getattr(args, "no_cache", False) else contextlib.nullcontext()
     try:
-        return int(args.func(args))
+        with off:
+            return int(args.func(args))
     except UserError as err:
         print(f"rdv-sumo: error: {err}", file=sys.stderr)
         return 2

@@ -15,8 +15,9 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from rdv_sumo.worlds.sumo import demand_cache
 from rdv_sumo.worlds.sumo.config import DemandConfig, DriverConfig, TargetConfig
-from rdv_sumo.worlds.sumo.install import run_sumo_tool, sumo_home
+from rdv_sumo.worlds.sumo.install import run_sumo_tool, sumo_home, sumo_version
 
 BACKGROUND_DISTRIBUTION = "rdv_bg"
 TARGET_TYPE = "rdv_target"
@@ -108,19 +109,21 @@ def generate_background(
         if rate * (end - begin) / 3600.0 < 0.5:  # fewer than half a vehicle: nothing to make
             continue
         routes = work_dir / f"background_{i}.rou.xml"
+        trips = work_dir / f"background_{i}.trips.xml"
+        vtypes = work_dir / f"background_{i}.vtypes.xml"
         args = [
             sys.executable,
             str(script),
             "--net-file",
             str(net_path),
             "--output-trip-file",
-            str(work_dir / f"background_{i}.trips.xml"),
+            str(trips),
             "--route-file",
             str(routes),
             # vTypes go to a side file: the routes then only reference the drivers of
             # drivers.add.xml, and several route files can be loaded together.
             "--vtype-output",
-            str(work_dir / f"background_{i}.vtypes.xml"),
+            str(vtypes),
             "--additional-files",
             str(population_file),
             "--begin",
@@ -149,7 +152,17 @@ def generate_background(
         if demand.random_depart:
             args.append("--random-depart")
         # cwd: randomTrips and duarouter write side files next to where they run.
-        run_sumo_tool(args, what=f"randomTrips.py for demand period {i}", cwd=work_dir)
+        # Cached on disk (demand_cache): same arguments and input bytes, same files.
+        demand_cache.run_cached(
+            args,
+            lambda args=args, i=i: run_sumo_tool(
+                args, what=f"randomTrips.py for demand period {i}", cwd=work_dir
+            ),
+            inputs=[script, net_path, population_file],
+            outputs=[trips, routes, vtypes],
+            version=sumo_version(),
+            tokens={sys.executable: "python{}.{}".format(*sys.version_info[:2])},
+        )
         if routes.is_file():
             route_files.append(routes)
     return route_files

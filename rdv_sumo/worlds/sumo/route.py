@@ -33,8 +33,9 @@ import sumolib
 from rdv_sumo.core.path import PolylinePath
 from rdv_sumo.core.profile import TabulatedProfile
 from rdv_sumo.worlds.base import WorldError
+from rdv_sumo.worlds.sumo import demand_cache
 from rdv_sumo.worlds.sumo.config import TargetConfig
-from rdv_sumo.worlds.sumo.install import run_sumo_tool, sumo_binary, tool_errors
+from rdv_sumo.worlds.sumo.install import run_sumo_tool, sumo_binary, sumo_version, tool_errors
 from rdv_sumo.worlds.sumo.net import CAR_CLASS, SumoNetwork
 
 _CANDIDATE_ROUTES = 80  # OD pairs tried when the route is drawn by seed
@@ -165,12 +166,24 @@ def route_trips(
         ]
         if ignore_errors:
             args += ["--ignore-errors", "true"]
-        proc = run_sumo_tool(args, what="duarouter", check=ignore_errors)
-        if proc.returncode != 0:
-            _, origin, destination, vias = trips[0]
-            raise WorldError(
-                _no_route_message(origin, destination, vias, f"duarouter: {tool_errors(proc)}")
-            )
+
+        def run() -> None:
+            proc = run_sumo_tool(args, what="duarouter", check=ignore_errors)
+            if proc.returncode != 0:
+                _, origin, destination, vias = trips[0]
+                raise WorldError(
+                    _no_route_message(origin, destination, vias, f"duarouter: {tool_errors(proc)}")
+                )
+
+        # Cached on disk (demand_cache), like the background demand; failures are not cached.
+        demand_cache.run_cached(
+            args,
+            run,
+            inputs=[network.path, trip_file],
+            outputs=[route_file],
+            version=sumo_version(),
+            tokens={args[0]: "duarouter"},
+        )
         return {
             veh.id: tuple(veh.route[0].edges.split())
             for veh in sumolib.xml.parse(str(route_file), "vehicle")
