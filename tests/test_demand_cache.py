@@ -420,3 +420,113 @@ def test_batch_no_cache_reaches_the_pool_workers(tmp_path, cache_env) -> None:
         assert len(entries) == (0 if label == "off" else 2)
     pd.testing.assert_frame_equal(rows["off"], rows["on"])
     assert rows["on"]["outcome"].iloc[0] != "error"
+
+
+# --- the setting travels with each batch task (remote workers) ---------------------------------
+
+PAPER = REPO / "scenarios" / "paper_high_risk.toml"
+
+
+def _cache_state_runner(task) -> dict:
+    """A mission runner for the tests: reports whether the demand cache is on in the worker."""
+    return {"outcome": "rendezvous", "reason": "test", "cache_on": dc.enabled()}
+
+
+def _remote_like_task(task) -> dict:
+    """The batch task function as a remote worker runs it: an environment of its own, without
+    the RDV_SUMO_NO_CACHE of the process that runs the batch."""
+    from rdv_sumo.batch.engines import run_task
+
+    os.environ.pop(dc.NO_CACHE_ENV_VAR, None)
+    return run_task(task, runner=_cache_state_runner)
+
+
+def _cache_on_column(out: pathlib.Path) -> list[bool]:
+    from rdv_sumo.batch.rows import read_rows
+
+    rows = read_rows(out).sort_values("task_id")
+    assert rows["error"].isna().all(), rows["error"].tolist()
+    return [json.loads(x)["cache_on"] for x in rows["extra_json"]]
+
+
+def test_run_task_turns_the_cache_off_for_a_no_cache_task() -> None:
+    import dataclasses
+
+    from rdv_sumo.batch.engines import run_task
+    from rdv_sumo.batch.sweep import parse_sweep
+
+    sweep = parse_sweep({"name": "t", "base": str(PAPER), "grid": {"seed": [0]}}, REPO, where="t")
+    [task] = sweep.tasks
+    assert task.no_cache is False
+    on = run_task(task, runner=_cache_state_runner)
+    off = run_task(dataclasses.replace(task, no_cache=True), runner=_cache_state_runner)
+    assert json.loads(on["extra_json"])["cache_on"] is True
+    assert json.loads(off["extra_json"])["cache_on"] is False
+    assert dc.NO_CACHE_ENV_VAR not in os.environ  # restored after the mission
+    # The flag is how a task runs, not what it is: same id, same row otherwise.
+    assert dataclasses.replace(task, no_cache=True).task_id == task.task_id
+    del on["extra_json"], off["extra_json"], on["wall_time_s"], off["wall_time_s"]
+    assert on == off
+
+
+def test_no_cache_reaches_workers_that_do_not_inherit_the_environment(tmp_path) -> None:
+    """run_batch stamps every task when the cache is off in the batch's process (what
+    `--no-cache` sets), so a worker with an environment of its own (a Dask worker on another
+    host; here a local pool whose task function drops the variable) runs with the cache off."""
+    from rdv_sumo.batch.engines import LocalEngine
+    from rdv_sumo.batch.run import run_batch
+    from rdv_sumo.batch.sweep import parse_sweep
+
+    sweep = parse_sweep(
+        {"name": "t", "base": str(PAPER), "grid": {"seed": [0, 1]}}, REPO, where="t"
+    )
+    runs = {
+        "on": {},
+        "explicit": {"no_cache": True},  # run_batch(no_cache=True), the environment untouched
+    }
+    for label, kwargs in runs.items():
+        engine = LocalEngine(1, _remote_like_task)
+        run_batch(sweep, tmp_path / label, engine=engine, progress=False, **kwargs)
+        assert dc.NO_CACHE_ENV_VAR not in os.environ
+    with dc.disabled():  # what `rdv-sumo batch --no-cache` does around run_batch
+        run_batch(sweep, tmp_path / "env", engine=LocalEngine(1, _remote_like_task), progress=False)
+    assert _cache_on_column(tmp_path / "on") == [True, True]
+    assert _cache_on_column(tmp_path / "explicit") == [False, False]
+    assert _cache_on_column(tmp_path / "env") == [False, False]
+
+
+@pytest.mark.sumo
+def test_batch_no_cache_reaches_dask_workers_started_before_it(tmp_path, cache_env) -> None:
+    """`rdv-sumo batch --scheduler ADDRESS --no-cache`: the cluster's workers were started
+    without RDV_SUMO_NO_CACHE, yet they neither read nor write the cache; without the flag they
+    fill it; the rows are the same."""
+    distributed = pytest.importorskip("distributed")
+    import pandas as pd
+
+    from rdv_sumo.batch.rows import TIMING_COLUMNS, read_rows
+    from rdv_sumo.cli.main import main
+
+    sweep = tmp_path / "one.toml"
+    sweep.write_text(f'name = "one"\nbase = "{BERLIN}"\n[grid]\nseed = [2]\n')
+    rows = {}
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        for label, flags in [("off", ["--no-cache"]), ("on", [])]:
+            out = tmp_path / label
+            argv = [
+                "batch",
+                str(sweep),
+                "--scheduler",
+                cluster.scheduler_address,
+                "--no-progress",
+                "--out",
+                str(out),
+                *flags,
+            ]
+            assert main(argv) == 0
+            rows[label] = read_rows(out).drop(columns=list(TIMING_COLUMNS))
+            entries = list(cache_env.iterdir()) if cache_env.exists() else []
+            assert len(entries) == (0 if label == "off" else 2), label
+    pd.testing.assert_frame_equal(rows["off"], rows["on"])
+    assert rows["on"]["outcome"].iloc[0] != "error"

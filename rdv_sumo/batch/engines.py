@@ -12,6 +12,7 @@ scenarios' referenced files at the same paths, and should run one thread each
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import sys
 import threading
@@ -28,6 +29,7 @@ from rdv_sumo.batch.sweep import Task
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.scenario import parse_scenario
 from rdv_sumo.pool import process_pool
+from rdv_sumo.worlds.sumo import demand_cache
 
 __all__ = ["BatchError", "DaskEngine", "LocalEngine", "RowSink", "run_mission", "run_task"]
 
@@ -54,11 +56,14 @@ def run_mission(task: Task) -> dict[str, Any]:
 
 def run_task(task: Task, runner: Callable[[Task], dict[str, Any]] = run_mission) -> dict[str, Any]:
     """One mission -> its row.  Never raises for the mission's sake: an exception becomes an
-    error row.  Missions in the same process run one at a time."""
+    error row.  Missions in the same process run one at a time.  A task with `no_cache` runs
+    with the demand cache off (RDV_SUMO_NO_CACHE=1 for the mission's time), whatever the
+    worker's environment."""
     start = time.perf_counter()
     with _MISSION_LOCK:
         try:
-            summary = runner(task)
+            with demand_cache.disabled() if task.no_cache else contextlib.nullcontext():
+                summary = runner(task)
         except (Exception, SystemExit) as exc:  # the mission's own failure: recorded
             return error_row(
                 task,

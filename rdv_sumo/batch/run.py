@@ -12,6 +12,7 @@ command line is `rdv_sumo.cli.batch`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -37,6 +38,7 @@ from rdv_sumo.batch.sweep import (
 )
 from rdv_sumo.outputs import atomic_path, jsonable
 from rdv_sumo.pool import progress_bar, usable_cpus
+from rdv_sumo.worlds.sumo import demand_cache
 
 # ----------------------------------------------------------------------------------------------
 # The batch
@@ -138,8 +140,15 @@ def run_batch(
     retry_errors: bool = False,
     task_fn: Callable[[Task], dict[str, Any]] = run_task,
     engine: LocalEngine | DaskEngine | None = None,
+    no_cache: bool = False,
 ) -> BatchStats:
-    """Run the sweep's missions that have no row in `out_dir` yet, writing a row as each ends."""
+    """Run the sweep's missions that have no row in `out_dir` yet, writing a row as each ends.
+
+    With `no_cache`, or when the demand cache is off in this process (RDV_SUMO_NO_CACHE, which
+    `--no-cache` sets), every task carries the setting to its worker (`Task.no_cache`): a
+    remote Dask worker does not inherit this process's environment.  Rows are the same either
+    way."""
+    no_cache = no_cache or not demand_cache.enabled()
     out = Path(out_dir)
     rows_dir = out / "rows"
     rows_dir.mkdir(parents=True, exist_ok=True)
@@ -160,6 +169,8 @@ def run_batch(
             done -= _error_task_ids(rows_dir, done)
         write_sweep_json(out, sweep)
         todo = sorted((t for t in sweep.tasks if t.task_id not in done), key=lambda t: t.task_id)
+        if no_cache:
+            todo = [dataclasses.replace(t, no_cache=True) for t in todo]
         stats = BatchStats(
             total=len(sweep.tasks), skipped=len(sweep.tasks) - len(todo), orphans=orphans
         )

@@ -95,6 +95,10 @@ class Task:
     params: dict[str, Any]  # column -> value: base, seed and every swept key
     overrides: dict[str, Any]  # dotted key -> value applied to the base ([fixed] + point)
     scenario: dict[str, Any] = field(repr=False)  # the effective scenario table
+    # How to run it, not what it is (not in the task id, the row or sweep.json): True turns the
+    # demand cache off in the worker, which may be a remote Dask worker that does not share the
+    # environment of the process that runs the batch (rdv_sumo.batch.run.run_batch sets it).
+    no_cache: bool = False
 
 
 @dataclass(frozen=True)
