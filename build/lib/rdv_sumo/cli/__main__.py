@@ -1,5 +1,0 @@
-import sys
-
-from rdv_sumo.cli.main import main
-
-sys.exit(main())
