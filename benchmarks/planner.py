@@ -20,7 +20,6 @@ import numpy as np
 from rdv_sumo.core.planner import (
     PlanInputs,
     RendezvousPlanner,
-    build_problem,
     constraints_hold,
     make_solver,
     plan_from_solution,
@@ -55,9 +54,7 @@ def record_problems(scenario_file: Path, seed: int) -> tuple[list[PlanInputs], o
 
 def rebuilt_solve(planner: RendezvousPlanner, inputs: PlanInputs):
     """The paper's way: write the model and create the solver anew, solve cold with Ipopt."""
-    problem = build_problem(
-        planner.config, planner.uas, planner.path, planner.psi, planner.dim, planner.confidence_z
-    )
+    problem = planner.build()
     solver = make_solver(problem, "ipopt", planner.config.max_iterations)
     p = planner.parameters(inputs)
     lbx, ubx, lbg, ubg = planner.bounds(False)

@@ -132,7 +132,7 @@ def test_problem_layout(planner):
     p = planner.parameters(inputs)
     assert p.shape == (planner.problem.params.size,)
     assert planner.problem.params.unpack(p)["theta0"] == inputs.theta0_m
-    assert p.size == 2 + 3 + 2 + 2 + 4 + 2 + 2 + 2 + 2 + 1  # … lane offset, weights, Var[θ₀]
+    assert p.size == 2 + 3 + 2 + 2 + 4 + 2 + 2 + 2 + 2 + 1 + 1  # … lane offset, weights, Var[θ₀], c
     lbx, ubx, lbg, ubg = planner.bounds(False)
     vmax = planner.uas.max_speed_mps
     np.testing.assert_array_equal(lbx, [-vmax] * 8 + [1.0] * 4)

@@ -11,10 +11,13 @@ from rdv_sumo.core.path import LinePath
 from rdv_sumo.core.planner import PlanInputs
 from rdv_sumo.core.risk import (
     RiskConfig,
+    RiskInputs,
+    assess,
     confidence_bound_m,
     decide,
-    downside_potential,
-    worst_case_mission_energy_J,
+    look_ahead_fires,
+    meeting_energy_J,
+    worst_case,
 )
 from rdv_sumo.core.uas import UASConfig
 
@@ -43,9 +46,30 @@ def _solve(n_samples: int = 30, noise: float = 3.0, steps: int = 0, seed: int = 
 
 
 @pytest.fixture(scope="module")
-def plan():
-    p, _ = _solve(steps=18)  # close to the decision: t₁ ≈ 5–6 s
-    return p
+def solved():
+    return _solve(steps=18)  # close to the decision: t₁ ≈ 5–6 s
+
+
+@pytest.fixture(scope="module")
+def plan(solved):
+    return solved[0]
+
+
+PLANNER = paper_planner(uas=UAS_CFG)
+SAME = RiskConfig(worst_case="same_times")  # the paper's reading, checked by hand below
+
+
+def _ctx(plan, inputs=None):
+    inputs = inputs or PlanInputs((500.0, 0.0), 7900.0, 0.0, 0.0, paper_regression(0)[0].posterior)
+    return RiskInputs(plan, PLANNER.prediction(inputs), ROAD, UAS_CFG, 200.0, 1.0)
+
+
+def downside_potential(plan, road=None, uas=None, z=Z):
+    return assess(_ctx(plan), dataclasses.replace(SAME, confidence_z=z))[1]
+
+
+def worst_case_mission_energy_J(plan, road=None, uas=None, z=Z):
+    return worst_case(_ctx(plan), z, "same_times").mission_J
 
 
 def _legs23_by_hand(plan, theta):
@@ -110,42 +134,42 @@ def test_more_data_means_less_risk():
 
 def test_decide_abort_above_threshold(plan):
     rho = downside_potential(plan, ROAD, UAS_CFG, Z)
-    d = decide(plan, ROAD, UAS_CFG, RiskConfig(max_risk_J=rho * 0.99), 7000.0)
+    d = decide(_ctx(plan), dataclasses.replace(SAME, max_risk_J=rho * 0.99), 7000.0)
     assert d.action == "abort"
     assert "threshold" in d.reason
     assert d.rho_J == pytest.approx(rho)
     # at the threshold exactly: ρ ≤ E_risk^max proceeds
-    d = decide(plan, ROAD, UAS_CFG, RiskConfig(max_risk_J=rho), 7000.0)
+    d = decide(_ctx(plan), dataclasses.replace(SAME, max_risk_J=rho), 7000.0)
     assert d.action == "proceed"
 
 
 def test_decide_abort_when_the_worst_case_exceeds_the_energy(plan):
     worst = worst_case_mission_energy_J(plan, ROAD, UAS_CFG, Z)
     assert worst > plan.mission_energy_J
-    cfg = RiskConfig(max_risk_J=1e9)
+    cfg = dataclasses.replace(SAME, max_risk_J=1e9)
     # the nominal mission fits but the worst case inside the bound does not
     between = 0.5 * (worst + plan.mission_energy_J)
-    d = decide(plan, ROAD, UAS_CFG, cfg, between)
+    d = decide(_ctx(plan), cfg, between)
     assert d.action == "abort"
     assert "worst case" in d.reason
     assert d.worst_case_energy_J == pytest.approx(worst)
-    assert decide(plan, ROAD, UAS_CFG, cfg, worst).action == "proceed"
+    assert decide(_ctx(plan), cfg, worst).action == "proceed"
 
 
 def test_decide_proceeds_otherwise(plan):
-    d = decide(plan, ROAD, UAS_CFG, RiskConfig(max_risk_J=1e6), 7800.0)
+    d = decide(_ctx(plan), dataclasses.replace(SAME, max_risk_J=1e6), 7800.0)
     assert d.action == "proceed"
     assert d.rho_J == pytest.approx(downside_potential(plan, ROAD, UAS_CFG, Z))
 
 
 def test_decide_without_risk_check_uses_only_the_nominal_plan(plan):
-    strict = RiskConfig(max_risk_J=0.0)
+    strict = dataclasses.replace(SAME, max_risk_J=0.0)
     worst = worst_case_mission_energy_J(plan, ROAD, UAS_CFG, Z)
     between = 0.5 * (worst + plan.mission_energy_J)
-    assert decide(plan, ROAD, UAS_CFG, strict, between).action == "abort"
-    d = decide(plan, ROAD, UAS_CFG, strict, between, rule="nominal")
+    assert decide(_ctx(plan), strict, between).action == "abort"
+    d = decide(_ctx(plan), strict, between, rule="nominal")
     assert d.action == "proceed" and "nominal" in d.reason
-    d = decide(plan, ROAD, UAS_CFG, strict, plan.mission_energy_J * 0.99, rule="nominal")
+    d = decide(_ctx(plan), strict, plan.mission_energy_J * 0.99, rule="nominal")
     assert d.action == "abort" and "exceeds" in d.reason
 
 
@@ -161,3 +185,82 @@ def test_variance_is_not_a_decision_measure(plan):
 def test_risk_config_validation(kwargs):
     with pytest.raises(ValueError):
         RiskConfig(**kwargs)
+
+
+# --- the flyable worst case ------------------------------------------------------------------
+
+
+def _brute_meeting_J(x1, t1, theta_at, horizon=200.0, dwell=1.0):
+    """Every meeting time on a 0.01 s grid and every leg-3 time on a 0.05 s grid."""
+    best = np.inf
+    land = np.asarray(UAS_CFG.landing_m)
+    for T in np.arange(t1 + dwell, horizon - dwell, 0.01):
+        pos = ROAD.position(theta_at(np.array([T]))[0])
+        d2, tau2 = np.hypot(*(pos - x1)), T - t1
+        if d2 > UAS_CFG.max_speed_mps * tau2:
+            continue
+        d3 = np.hypot(*(land - pos))
+        t3 = np.arange(max(dwell, d3 / UAS_CFG.max_speed_mps), horizon - T, 0.05)
+        if t3.size == 0:
+            continue
+        e = 1.0 * d2**2 / (2 * tau2) + tau2 + (0.5 * d3**2 / (2 * t3) + 0.5 * t3).min()
+        best = min(best, e)
+    return best
+
+
+@pytest.mark.parametrize("speed", [6.0, 9.0])
+def test_meeting_energy_is_the_cheapest_flyable_meeting(speed):
+    """Against brute force over the meeting time and the landing leg's duration."""
+    x1, t1 = np.array([420.0, 30.0]), 5.0
+
+    def theta_at(T):
+        return 40.0 + speed * np.asarray(T)
+
+    got = meeting_energy_J(x1, t1, theta_at, np.zeros(2), ROAD, UAS_CFG, 200.0, 1.0)
+    want = _brute_meeting_J(x1, t1, theta_at)
+    assert got == pytest.approx(want, rel=2e-3)
+    assert got <= want * (1 + 1e-9) + 0.5  # never cheaper than a flyable meeting by more
+
+
+def test_a_car_the_uas_cannot_catch_has_no_flyable_meeting():
+    x1 = np.array([0.0, 0.0])  # behind the car on the road p(θ) = (θ, θ), car at √2·15 m/s
+
+    def theta_at(T):
+        return 100.0 + 15.0 * np.asarray(T)
+
+    assert meeting_energy_J(x1, 1.0, theta_at, np.zeros(2), ROAD, UAS_CFG, 200.0, 1.0) == np.inf
+
+
+def test_the_flyable_worst_case_bounds_the_nominal_one(solved):
+    plan, inputs = solved
+    wc = worst_case(_ctx(plan, inputs), Z, "flyable")
+    assert np.isfinite(wc.low_J) and wc.nominal_J <= wc.worse_J
+    assert wc.rho_J == pytest.approx(wc.worse_J - wc.nominal_J)
+    # the nominal flyable meeting is never dearer than the plan's own legs 2 and 3
+    assert wc.nominal_J <= plan.energies_J[1] + plan.energies_J[2] + 1e-6
+    # the slow end is met nearer (cheaper), the fast one farther; a wider bound is worse
+    narrow = worst_case(_ctx(plan, inputs), 0.5, "flyable")
+    assert narrow.low_J >= wc.low_J and np.isfinite(narrow.high_J)
+    assert narrow.worse_J <= wc.worse_J
+
+
+def test_no_flyable_end_means_abort(solved):
+    plan, inputs = solved
+    d = decide(_ctx(plan, inputs), RiskConfig(max_risk_J=1e9), 7800.0)
+    # the paper's plans meet the car at v_max: its faster end runs away from every PNR
+    assert d.action == "abort" and "no flight can meet" in d.reason
+
+
+@pytest.mark.parametrize(
+    "margin, previous, fires",
+    [
+        (40.0, 100.0, True),  # falling by 60 J a step: gone next step
+        (70.0, 100.0, False),  # falling by 30: one more step fits
+        (40.0, 30.0, False),  # rising
+        (-5.0, 20.0, False),  # already too late: t₁ ≤ ε decides as the paper does
+        (40.0, None, False),  # no history yet
+        (40.0, float("inf"), False),
+    ],
+)
+def test_look_ahead_fires_only_before_the_worst_case_stops_fitting(margin, previous, fires):
+    assert look_ahead_fires(margin, previous) is fires

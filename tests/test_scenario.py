@@ -214,8 +214,8 @@ def test_missing_table(tmp_path, section):
 
 
 def test_missing_table_from_text(tmp_path):
-    # cut the [risk] table and its three keys
-    text = re.sub(r"^\[risk\]\n(?:.*\n){3}", "", LOW_TEXT, flags=re.MULTILINE)
+    # cut the [risk] table and its five keys
+    text = re.sub(r"^\[risk\]\n(?:.*\n){5}", "", LOW_TEXT, flags=re.MULTILINE)
     assert "[risk]" not in text
     msg = _error(_write(tmp_path, text))
     assert "broken.toml" in msg and "[risk]" in msg

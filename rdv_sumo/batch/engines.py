@@ -22,12 +22,14 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 from typing import Any
 
 from rdv_sumo.batch.rows import error_row, make_row
 from rdv_sumo.batch.sweep import Task
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.scenario import parse_scenario
+from rdv_sumo.outputs import write_run
 from rdv_sumo.pool import process_pool
 from rdv_sumo.worlds.sumo import demand_cache
 
@@ -51,7 +53,10 @@ def run_mission(task: Task) -> dict[str, Any]:
     from rdv_sumo.mission.build import run_scenario
 
     scenario = parse_scenario(copy.deepcopy(task.scenario), task.source)
-    return run_scenario(scenario, task.seed).summary
+    result = run_scenario(scenario, task.seed)
+    if task.run_dir is not None:  # before the row: a row on disk always has its folder
+        write_run(Path(task.run_dir), result.summary, result.log, files=result.run_files)
+    return result.summary
 
 
 def run_task(task: Task, runner: Callable[[Task], dict[str, Any]] = run_mission) -> dict[str, Any]:

@@ -141,13 +141,15 @@ def run_batch(
     task_fn: Callable[[Task], dict[str, Any]] = run_task,
     engine: LocalEngine | DaskEngine | None = None,
     no_cache: bool = False,
+    keep_logs: bool = False,
 ) -> BatchStats:
     """Run the sweep's missions that have no row in `out_dir` yet, writing a row as each ends.
 
     With `no_cache`, or when the demand cache is off in this process (RDV_SUMO_NO_CACHE, which
     `--no-cache` sets), every task carries the setting to its worker (`Task.no_cache`): a
     remote Dask worker does not inherit this process's environment.  Rows are the same either
-    way."""
+    way.  With `keep_logs`, each mission's run folder (summary.json, log.parquet) goes to
+    `out_dir/runs/<label>-<seed>/`, written before its row (`Task.run_label`)."""
     no_cache = no_cache or not demand_cache.enabled()
     out = Path(out_dir)
     rows_dir = out / "rows"
@@ -171,6 +173,9 @@ def run_batch(
         todo = sorted((t for t in sweep.tasks if t.task_id not in done), key=lambda t: t.task_id)
         if no_cache:
             todo = [dataclasses.replace(t, no_cache=True) for t in todo]
+        if keep_logs:
+            runs = (out / "runs").resolve()
+            todo = [dataclasses.replace(t, run_dir=str(runs / t.run_label)) for t in todo]
         stats = BatchStats(
             total=len(sweep.tasks), skipped=len(sweep.tasks) - len(todo), orphans=orphans
         )

@@ -99,6 +99,20 @@ class Task:
     # demand cache off in the worker, which may be a remote Dask worker that does not share the
     # environment of the process that runs the batch (rdv_sumo.batch.run.run_batch sets it).
     no_cache: bool = False
+    # Where the worker writes the mission's run folder (summary.json, log.parquet), or None:
+    # `rdv-sumo batch --keep-logs` and `rdv-sumo calibrate` (a path all workers can reach).
+    run_dir: str | None = None
+
+    @property
+    def run_label(self) -> str:
+        """The run folder's name: the scenario, what else the sweep varies (a short hash of
+        it), and the seed, as `<label>-<seed>`, so folders of one setting share a label."""
+        others = {k: v for k, v in self.params.items() if k != "seed"}
+        name = str(self.scenario.get("name", "mission"))
+        if len(others) > 1 or (others and set(others) != {"base"}):
+            digest = hashlib.sha256(canonical_json(others).encode()).hexdigest()[:8]
+            name = f"{name}_{digest}"
+        return f"{name}-{self.seed}"
 
 
 @dataclass(frozen=True)

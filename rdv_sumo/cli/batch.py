@@ -69,7 +69,12 @@ def cmd_batch(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # `kill` stops it cleanly too
     try:
         stats = run_batch(
-            sweep, out, progress=not args.no_progress, retry_errors=args.retry_errors, engine=engine
+            sweep,
+            out,
+            progress=not args.no_progress,
+            retry_errors=args.retry_errors,
+            engine=engine,
+            keep_logs=args.keep_logs,
         )
     except BatchError as err:
         print(f"rdv-sumo batch: error: {err}", file=sys.stderr)
@@ -126,6 +131,12 @@ def add_cli(sub: argparse._SubParsersAction) -> None:
         "--dry-run",
         action="store_true",
         help="list the missions (and which are done) without running them",
+    )
+    p.add_argument(
+        "--keep-logs",
+        action="store_true",
+        help="also keep each mission's run folder (summary.json, log.parquet) under DIR/runs/ "
+        "(for `rdv-sumo calibrate DIR`)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_batch)

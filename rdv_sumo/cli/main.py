@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from rdv_sumo.cli import batch, history, report, viz
+from rdv_sumo.cli import batch, calibrate, history, report, viz
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.build import run_scenario
 from rdv_sumo.mission.scenario import (
@@ -135,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     nets = sub.add_parser("networks", help="list the named road networks")
     nets.set_defaults(func=cmd_networks)
 
-    for module in (history, batch, report, viz):
+    for module in (history, batch, report, calibrate, viz):
         module.add_cli(sub)
     for name in ("run", "history", "batch"):  # the commands that generate SUMO demand
         sub.choices[name].add_argument(

@@ -26,6 +26,7 @@ from rdv_sumo.core.energy import segment_energy_J, straight_leg_energy_from_sq_J
 from rdv_sumo.core.layout import Layout
 from rdv_sumo.core.path import Path
 from rdv_sumo.core.regression import Psi
+from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.core.uas import UASConfig
 
 N_SEG = 4  # PNR, rendezvous, landing, abort
@@ -43,7 +44,7 @@ def param_layout(dim: int) -> Layout:
     position (m) and energy above the reserve (J), the car's measured θ₀ (m) and clock (s),
     ψ at that clock, the posterior mean and covariance (row-major), S_L and S_A (m), the car's
     measured offset from the route's centreline (m: the lane it drives in), the cost weights
-    and Var[θ₀] (m²)."""
+    and Var[θ₀] (m²), and the factor c on the parameter variance (see `core.prediction`)."""
     return Layout(
         (
             ("x0", 2),
@@ -59,6 +60,7 @@ def param_layout(dim: int) -> Layout:
             ("w_var", 1),
             ("w_t1", 1),
             ("var0", 1),
+            ("var_scale", 1),
         )
     )
 
@@ -92,6 +94,7 @@ def build_problem(
     psi: Psi,
     dim: int,
     confidence_z: float = 1.96,
+    spread: ProcessSpread | None = None,
 ) -> Problem:
     """The one place the OCP is written down.
 
@@ -102,13 +105,19 @@ def build_problem(
     vz, tz = z[DECISION["v"]], z[DECISION["t"]]
     v = [vz[2 * i : 2 * i + 2] for i in range(N_SEG)]
     t = [tz[i] for i in range(N_SEG)]
+    spread = spread or ProcessSpread()
     params = param_layout(dim)
     p, q = params.symbols()
 
     t_r = t[0] + t[1]
     psi_r = psi.cumulative_ca(q["car_t0"] + t_r) - q["psi0"]
     theta_r = q["theta0"] + ca.dot(q["mu"], psi_r)
-    var = ca.dot(psi_r, ca.mtimes(ca.reshape(q["sigma"], dim, dim), psi_r)) + q["var0"]
+    # Var[θ_d(T_R)] = c·ψᵀΣψ + Var θ₀ + σ²_proc(T_R): the prediction of `core.prediction`.
+    var = (
+        q["var_scale"] * ca.dot(psi_r, ca.mtimes(ca.reshape(q["sigma"], dim, dim), psi_r))
+        + q["var0"]
+        + spread.var_ca(t_r)
+    )
     # Meet the car, not the centreline: p(θ_R) plus the lane offset it was measured at.
     rdv = path.position_ca(theta_r) + q["rdv_offset"]
 

@@ -28,7 +28,9 @@ from rdv_sumo.core.ocp import (
     make_solver,
 )
 from rdv_sumo.core.path import Path
+from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.regression import Posterior, Psi
+from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.core.variants import VARIANTS, PlannerKind, PlannerVariant
 
@@ -87,6 +89,7 @@ class PlanInputs:
     posterior: Posterior
     theta0_var_m2: float = 0.0  # variance of θ₀ itself (position measurement noise)
     rendezvous_offset_m: tuple[float, float] = (0.0, 0.0)  # the car's lane, off p(θ)
+    parameter_var_scale: float = 1.0  # c in c·ψᵀΣψ: the learned noise over the assumed one
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,6 +137,7 @@ class RendezvousPlanner:
         psi: Psi,
         basis_dim: int,
         confidence_z: float = 1.96,
+        spread: ProcessSpread | None = None,
     ) -> None:
         self.config = config
         self.uas = uas
@@ -141,17 +145,9 @@ class RendezvousPlanner:
         self.psi = psi
         self.dim = basis_dim
         self.confidence_z = confidence_z
+        self.spread = spread or ProcessSpread()
         self._variance_weight = config.variance_weight if config.variant.variance_cost else 0.0
-        self.problem = build_problem(
-            config.horizon_s,
-            config.abort_time_weight,
-            config.variant.robust_rows,
-            uas,
-            path,
-            psi,
-            basis_dim,
-            confidence_z,
-        )
+        self.problem = self.build()
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
         self._reference = (
             self._solver
@@ -169,6 +165,21 @@ class RendezvousPlanner:
         self._warm_committed = False
         self._warm_time_s = 0.0
         self._warm_source = ""
+
+    def build(self) -> Problem:
+        """This planner's OCP, written down anew (the constructor's; a benchmark's rebuild)."""
+        c = self.config
+        return build_problem(
+            c.horizon_s,
+            c.abort_time_weight,
+            c.variant.robust_rows,
+            self.uas,
+            self.path,
+            self.psi,
+            self.dim,
+            self.confidence_z,
+            self.spread,
+        )
 
     # -- parameters -------------------------------------------------------------------------
     def parameters(self, inputs: PlanInputs) -> np.ndarray:
@@ -188,11 +199,24 @@ class RendezvousPlanner:
             w_var=self._variance_weight,
             w_t1=self.config.decision_time_weight,
             var0=inputs.theta0_var_m2,
+            var_scale=inputs.parameter_var_scale,
         )
 
     def bounds(self, committed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Box bounds on z and constraint bounds; commit mode pins t₁ = 0, v₁ = 0."""
         return self._bounds[committed][:4]
+
+    def prediction(self, inputs: PlanInputs) -> Prediction:
+        """The car's predicted position that these inputs stand for, as the OCP writes it."""
+        return Prediction(
+            inputs.theta0_m,
+            inputs.car_time_s,
+            inputs.posterior,
+            self.psi,
+            inputs.theta0_var_m2,
+            inputs.parameter_var_scale,
+            self.spread,
+        )
 
     def _make_bounds(self, committed: bool) -> tuple[np.ndarray, ...]:
         """(lbx, ubx, lbg, ubg, lo, hi): lo/hi are the stacked bounds widened by the

@@ -1,7 +1,10 @@
 """Risk measures on a plan, and the proceed/abort rule checked once, when t₁ ≤ ε.
 
-A decision risk measure maps (plan, route, UAS, confidence z) to joules, so adding one (CVaR,
-say) is one new function registered in `RISK_MEASURES`.
+A decision risk measure maps what it looks at (`RiskInputs`: the plan, the prediction, the route,
+the UAS) and the configuration to joules, so adding one (CVaR, say) is one new function
+registered in `RISK_MEASURES`.  The worst case inside the confidence bound is flyable by
+default: the cheapest flight from the PNR that can actually meet a car driving along each end
+of the bound (`meeting_energy_J`).
 """
 
 from __future__ import annotations
@@ -12,29 +15,79 @@ from typing import Literal
 
 import numpy as np
 
-from rdv_sumo.core.energy import straight_leg_energy_J
+from rdv_sumo.core.energy import (
+    economical_speed_mps,
+    straight_leg_energy_from_sq_J,
+    straight_leg_energy_J,
+)
 from rdv_sumo.core.path import Path
 from rdv_sumo.core.planner import Plan
+from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.uas import UASConfig
 
-RiskMeasure = Callable[[Plan, Path, UASConfig, float], float]
 Action = Literal["proceed", "abort"]
+WorstCaseKind = Literal["flyable", "same_times"]
 
 
 @dataclass(frozen=True)
 class RiskConfig:
     """`measure` names an entry of RISK_MEASURES; z is the half-width of the two-sided
-    confidence bound in standard deviations (1.96 for 95 %); threshold E_risk^max in J."""
+    confidence bound in standard deviations (1.96 for 95 %); threshold E_risk^max in J.
+
+    worst_case: "flyable" (the cheapest flight from the PNR that meets a car driving along
+    each end of the bound and then lands, within v_max and t_max) or "same_times" (the
+    paper's reading: legs 2 and 3 to the bound's ends at T_R, in the plan's own t₂ and t₃,
+    whether or not a UAS can fly them).  look_ahead: also decide as soon as waiting one more
+    step would leave the worst case no longer fitting the energy (besides t₁ ≤ ε)."""
 
     measure: str = "downside_potential"
     confidence_z: float = 1.96
     max_risk_J: float = 200.0
+    worst_case: WorstCaseKind = "flyable"
+    look_ahead: bool = True
 
     def __post_init__(self) -> None:
         if self.measure not in RISK_MEASURES:
             raise ValueError(f"risk measure must be one of {sorted(RISK_MEASURES)}")
         if self.confidence_z <= 0 or self.max_risk_J < 0:
             raise ValueError("confidence_z must be positive and max_risk_J non-negative")
+
+
+@dataclass(frozen=True)
+class RiskInputs:
+    """What a risk measure looks at: the plan, the prediction it was made with, the route,
+    the UAS, the horizon t_max and dwell time t_c (s)."""
+
+    plan: Plan
+    prediction: Prediction
+    path: Path
+    uas: UASConfig
+    horizon_s: float
+    dwell_time_s: float
+
+
+@dataclass(frozen=True)
+class WorstCase:
+    """Energy of legs 2 + 3 (J) for a car at the bound's mean, low and high end; inf where
+    no flight can meet it.  `mission_J` adds E₁: the worst case the energy must cover."""
+
+    nominal_J: float
+    low_J: float
+    high_J: float
+    leg1_J: float
+
+    @property
+    def worse_J(self) -> float:
+        return max(self.low_J, self.high_J)
+
+    @property
+    def mission_J(self) -> float:
+        return self.leg1_J + self.worse_J
+
+    @property
+    def rho_J(self) -> float:
+        """The downside potential: what the worse end costs beyond the nominal one."""
+        return max(0.0, self.worse_J - self.nominal_J)
 
 
 def rendezvous_legs_energy_J(
@@ -57,23 +110,112 @@ def confidence_bound_m(plan: Plan, z: float) -> tuple[float, float]:
     return plan.rendezvous_theta_m - z * sd, plan.rendezvous_theta_m + z * sd
 
 
-def worst_case_mission_energy_J(plan: Plan, path: Path, uas: UASConfig, z: float) -> float:
-    """E₁ plus the worse of legs 2+3 at the two ends of the confidence bound (J)."""
-    ends = np.array(confidence_bound_m(plan, z))
-    return float(plan.energies_J[0] + rendezvous_legs_energy_J(plan, path, uas, ends).max())
+_COARSE_S, _FINE_S = 0.5, 0.05  # meeting-time grids (s): a coarse pass, then around its best
 
 
-def downside_potential(plan: Plan, path: Path, uas: UASConfig, z: float) -> float:
-    """ρ: the extra energy of the worse rendezvous inside the bound over the nominal one (J)."""
-    nominal = float(plan.energies_J[1] + plan.energies_J[2])
-    return max(0.0, worst_case_mission_energy_J(plan, path, uas, z) - plan.energies_J[0] - nominal)
+def meeting_energy_J(
+    x1_m: np.ndarray,
+    t1_s: float,
+    theta_at: Callable[[np.ndarray], np.ndarray],
+    offset_m: np.ndarray,
+    path: Path,
+    uas: UASConfig,
+    horizon_s: float,
+    dwell_s: float,
+) -> float:
+    """The cheapest legs 2 + 3 (J): from the PNR x₁, reached t₁ from now, meet a car at
+    p(θ(T)) + offset at some T (straight, within v_max, leg 2 at least t_c), then fly to S_L
+    within t_max (leg 3 at least t_c, at the most economical speed its time allows); inf when
+    no T works.  θ(T) takes horizons T (s) from now."""
+    m, alpha, vmax = uas.segment_masses_kg, uas.hover_coeff_W_per_kg, uas.max_speed_mps
+    land = np.asarray(uas.landing_m, dtype=float)
+    econ = economical_speed_mps(alpha, vmax)
 
+    def cost(T: np.ndarray) -> np.ndarray:
+        pos = path.position(theta_at(T)) + offset_m
+        tau2 = T - t1_s
+        d2 = np.linalg.norm(pos - x1_m, axis=-1)
+        d3 = np.linalg.norm(land - pos, axis=-1)
+        t3_lo = np.maximum(dwell_s, d3 / vmax)
+        t3_hi = horizon_s - T
+        t3 = np.clip(d3 / econ, t3_lo, np.maximum(t3_hi, t3_lo))
+        ok = (tau2 >= dwell_s - 1e-9) & (d2 <= vmax * tau2 * (1 + 1e-9)) & (t3_lo <= t3_hi)
+        e = straight_leg_energy_from_sq_J(
+            d2**2, np.maximum(tau2, 1e-9), m[1], alpha
+        ) + straight_leg_energy_from_sq_J(d3**2, t3, m[2], alpha)
+        return np.where(ok, e, np.inf)
+
+    first, last = t1_s + dwell_s, horizon_s - dwell_s
+    if last < first:
+        return float("inf")
+    coarse = np.append(np.arange(first, last, _COARSE_S), last)
+    c = cost(coarse)
+    k = int(np.argmin(c))
+    if not np.isfinite(c[k]):
+        return float("inf")
+    fine = np.arange(max(first, coarse[k] - _COARSE_S), min(last, coarse[k] + _COARSE_S), _FINE_S)
+    return float(min(c[k], cost(fine).min(initial=np.inf)))
+
+
+def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> WorstCase:
+    """The nominal and the two bound-end rendezvous costs (see `WorstCase`)."""
+    plan = ctx.plan
+    e1 = float(plan.energies_J[0])
+    if kind == "same_times":
+        ends = rendezvous_legs_energy_J(
+            plan, ctx.path, ctx.uas, np.array(confidence_bound_m(plan, z))
+        )
+        return WorstCase(
+            float(plan.energies_J[1] + plan.energies_J[2]), float(ends[0]), float(ends[1]), e1
+        )
+    x1, t1 = plan.waypoints_m[0], plan.decision_time_s
+    pred = ctx.prediction
+
+    def along(which: int) -> Callable[[np.ndarray], np.ndarray]:
+        if which == 0:
+            return lambda T: pred.mean_var(T)[0]
+        return lambda T: pred.bound_m(T, z)[which - 1]
+
+    costs = [
+        meeting_energy_J(
+            x1,
+            t1,
+            along(w),
+            plan.rendezvous_offset_m,
+            ctx.path,
+            ctx.uas,
+            ctx.horizon_s,
+            ctx.dwell_time_s,
+        )
+        for w in (0, 1, 2)
+    ]
+    return WorstCase(costs[0], costs[1], costs[2], e1)
+
+
+def downside_potential(wc: WorstCase, ctx: RiskInputs, config: RiskConfig) -> float:
+    """ρ: the extra energy of the worse rendezvous inside the bound over the nominal one (J);
+    inf when the worse end cannot be met at all."""
+    return wc.rho_J
+
+
+# A measure sees the worst case (computed once per plan) and what it was computed from.
+RiskMeasure = Callable[[WorstCase, RiskInputs, RiskConfig], float]
 
 # Measures in joules, comparable with E_risk^max.  (ρ_R = Var[θ_d(T_R)], in m², is what the
 # planner minimises; it is not a decision measure.)
 RISK_MEASURES: dict[str, RiskMeasure] = {
     "downside_potential": downside_potential,
 }
+
+
+def look_ahead_fires(margin_J: float, previous_margin_J: float | None) -> bool:
+    """The second trigger (the paper's "ρ_A grows above γ_A", which it never defines): decide
+    now when the worst case fits now (margin ≥ 0, J above it) but would not one step later,
+    the margin falling as fast as it just did."""
+    if previous_margin_J is None or not (np.isfinite(margin_J) and np.isfinite(previous_margin_J)):
+        return False
+    falling = previous_margin_J - margin_J
+    return margin_J >= 0.0 and falling > 0.0 and margin_J - falling < 0.0
 
 
 @dataclass(frozen=True)
@@ -84,21 +226,27 @@ class Decision:
     reason: str
 
 
+def assess(ctx: RiskInputs, config: RiskConfig) -> tuple[WorstCase, float]:
+    """The plan's worst case and its risk ρ (J) under the configured measure."""
+    wc = worst_case(ctx, config.confidence_z, config.worst_case)
+    return wc, float(RISK_MEASURES[config.measure](wc, ctx, config))
+
+
 def decide(
-    plan: Plan,
-    path: Path,
-    uas: UASConfig,
+    ctx: RiskInputs,
     config: RiskConfig,
     energy_available_J: float,
     rule: str = "risk",
+    assessed: tuple[WorstCase, float] | None = None,
 ) -> Decision:
     """Proceed iff ρ ≤ E_risk^max and the worst case inside the bound fits the energy left.
 
     rule "nominal" (risk-neutral baseline): proceed whenever the mean plan fits;
     rule "worst_case" (robust baseline): proceed whenever the worst case fits, whatever ρ.
     """
-    rho = RISK_MEASURES[config.measure](plan, path, uas, config.confidence_z)
-    worst = worst_case_mission_energy_J(plan, path, uas, config.confidence_z)
+    wc, rho = assessed or assess(ctx, config)
+    worst = wc.mission_J
+    plan = ctx.plan
 
     def fits_in(energy_J: float) -> bool:
         # the planner meets its energy rows to a relative 1e-6; do not undo that here
@@ -112,6 +260,8 @@ def decide(
             worst,
             "nominal plan fits" if fits else "nominal plan exceeds the energy left",
         )
+    if not np.isfinite(worst):
+        return Decision("abort", rho, worst, "no flight can meet the car at an end of the bound")
     if rule == "risk" and rho > config.max_risk_J:
         return Decision(
             "abort", rho, worst, f"risk {rho:.0f} J above threshold {config.max_risk_J:.0f} J"

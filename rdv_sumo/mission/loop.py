@@ -27,7 +27,15 @@ from rdv_sumo.core.planner import Plan, PlanInputs, RendezvousPlanner
 from rdv_sumo.core.profile import HistoricalProfile
 from rdv_sumo.core.pursuit import intercept_velocity
 from rdv_sumo.core.regression import BayesianLinearRegression, Posterior
-from rdv_sumo.core.risk import RISK_MEASURES, Decision, RiskConfig, decide
+from rdv_sumo.core.risk import (
+    Decision,
+    RiskConfig,
+    RiskInputs,
+    assess,
+    confidence_bound_m,
+    decide,
+    look_ahead_fires,
+)
 from rdv_sumo.core.uas import UAS, UASConfig
 from rdv_sumo.mission.records import MissionSummary, Outcome, StepRecord, finite_or_none
 from rdv_sumo.worlds.base import Observation, World
@@ -83,6 +91,8 @@ class _State:
     capture_time: float | None = None
     posterior_at_decision: Posterior | None = None
     safety_violations: int = 0
+    worst_margin_J: float | None = None  # energy left above the last plan's worst case
+    decision_trigger: str | None = None  # "t1" (t₁ ≤ ε) or "look_ahead"
 
     def abort(
         self, t: float, reason: str, legs: list[_Leg], decision: Decision | None = None
@@ -184,8 +194,11 @@ class Mission:
         if left > 1e-12:
             self.uas.fly(np.zeros(2), left)
 
-    def _fly_home(self, target_m: np.ndarray, duration_s: float) -> bool:
-        """Fly towards `target_m` as fast as the energy left allows; True once there."""
+    def _fly_home(
+        self, target_m: np.ndarray, duration_s: float, planned_speed_mps: float | None = None
+    ) -> bool:
+        """Fly towards `target_m` as fast as the energy left allows (no faster than
+        `planned_speed_mps`, the plan's own leg, when given); True once there."""
         dist = float(np.hypot(*(target_m - self.uas.position_m)))
         if dist <= self.config.landing_tolerance_m:
             return True
@@ -196,6 +209,8 @@ class Mission:
             self.uas_config.hover_coeff_W_per_kg,
             self.uas_config.max_speed_mps,
         )
+        if planned_speed_mps is not None and planned_speed_mps > 0.0:
+            speed = min(speed, planned_speed_mps)
         self.uas.fly_towards(target_m, speed, duration_s)
         return float(np.hypot(*(target_m - self.uas.position_m))) <= self.config.landing_tolerance_m
 
@@ -298,7 +313,8 @@ class Mission:
             legs = self._abort_legs(st.last_plan, st.flown_since_plan) if st.last_plan else []
             st.abort(t, f"car left the route ({obs.event}) before the decision", legs)
             return None, math.nan
-        plan = self.planner.solve(self._inputs(obs))
+        inputs = self._inputs(obs)
+        plan = self.planner.solve(inputs)
         if not plan.ok:
             if st.last_plan is not None:
                 st.abort(
@@ -311,25 +327,39 @@ class Mission:
             return plan, math.nan
         st.last_plan, st.flown_since_plan = plan, 0.0
         self._aim_theta_m = plan.rendezvous_theta_m
-        rho = RISK_MEASURES[self.risk.measure](
-            plan, self.world.path, self.uas_config, self.risk.confidence_z
+        cfg = self.planner.config
+        ctx = RiskInputs(
+            plan,
+            self.planner.prediction(inputs),
+            self.world.path,
+            self.uas_config,
+            cfg.horizon_s,
+            cfg.dwell_time_s,
         )
+        assessed = assess(ctx, self.risk)
         energy_avail = self.uas.energy_above_reserve_J
-        if plan.decision_time_s <= self.planner.config.decision_time_s:
+        margin = energy_avail - assessed[0].mission_J  # what the worst case leaves (J)
+        trigger = None
+        if plan.decision_time_s <= cfg.decision_time_s:
+            trigger = "t1"
+        elif (
+            self.risk.look_ahead
+            and cfg.variant.decision_rule == "risk"
+            and look_ahead_fires(margin, st.worst_margin_J)
+        ):
+            trigger = "look_ahead"  # the baselines decide at t₁ ≤ ε only
+        st.worst_margin_J = margin
+        if trigger is not None:
             decision = decide(
-                plan,
-                self.world.path,
-                self.uas_config,
-                self.risk,
-                energy_avail,
-                rule=self.planner.config.variant.decision_rule,
+                ctx, self.risk, energy_avail, rule=cfg.variant.decision_rule, assessed=assessed
             )
             st.posterior_at_decision = self.regression.posterior
+            st.decision_trigger = trigger
             if decision.action == "proceed":
                 st.decision, st.decision_time, st.phase = decision, t, "committed"
             else:
                 st.abort(t, decision.reason, self._abort_legs(plan, 0.0), decision)
-        return plan, rho
+        return plan, assessed[1]
 
     def _pursuing(self, obs: Observation, t: float, st: _State) -> None:
         if not obs.car_active:
@@ -360,7 +390,39 @@ class Mission:
         ):
             # No new plan and the last one's rendezvous time has passed without a capture.
             st.phase, st.reason, st.legs = "aborting", f"rendezvous lost: {plan.status}", []
+        elif not self._home_after_step_fits(self._commit_velocity(t, st), t):
+            # A committed miss: one more step towards the car and the flight home would no
+            # longer fit the battery (reserve included); give up while it still does.
+            st.phase, st.legs = "aborting", []
+            st.reason = "committed miss: meeting the car would leave too little energy to get home"
         return plan
+
+    def _commit_velocity(self, t: float, st: _State) -> np.ndarray:
+        """This step's velocity after proceeding: what is left of the latest commit plan's leg
+        2, then hover at its rendezvous point (m/s)."""
+        leg = st.commit_plan
+        if leg is None or float(leg.durations_s[1]) - (t - st.commit_time) <= 0.0:
+            return np.zeros(2)
+        return np.asarray(leg.velocities_mps[1], dtype=float)
+
+    def _home_after_step_fits(self, velocity_mps: np.ndarray, t: float) -> bool:
+        """After one step at `velocity_mps`, the UAS could still reach S_A at the most
+        economical speed before the mission's end without running the battery flat."""
+        u, ts = self.uas_config, self.config.time_step_s
+        after = self.uas.position_m + velocity_mps * ts
+        step_J = float(
+            segment_energy_J(
+                velocity_mps @ velocity_mps, ts, self.uas.mass_kg, u.hover_coeff_W_per_kg
+            )
+        )
+        home_J = least_leg_energy_J(
+            float(np.hypot(*(np.asarray(u.abort_m) - after))),
+            self.uas.mass_kg,
+            u.hover_coeff_W_per_kg,
+            u.max_speed_mps,
+            max(self.config.max_duration_s - t - ts, ts),
+        )
+        return self.uas.energy_J - step_J - home_J >= 0.0
 
     def _act(self, plan: Plan | None, t: float, st: _State) -> None:
         """Fly the time step that starts at t (s) as the phase says."""
@@ -382,7 +444,14 @@ class Mission:
             left = max(float(leg.durations_s[1]) - (t - st.commit_time), 0.0)
             self._fly_legs([_Leg(leg.velocities_mps[1], left)], ts)
         elif st.phase == "landing":
-            if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts):
+            # Leg 3 as the last commit plan flies it (a pursuit capture has none: as fast as
+            # the energy allows), not the whole battery spent on a faster flight.
+            leg3 = (
+                float(np.hypot(*st.commit_plan.velocities_mps[2]))
+                if st.commit_plan is not None
+                else None
+            )
+            if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts, leg3):
                 st.phase, st.outcome = "done", "rendezvous"
                 st.reason = st.reason or "parcel delivered; landed at S_L"
         elif st.phase == "aborting":
@@ -426,6 +495,8 @@ class Mission:
             reason=st.reason,
             safety_violations=st.safety_violations,
             world_time_offset_s=st.world_t0,
+            confidence_z=self.risk.confidence_z,
+            decision_trigger=st.decision_trigger,
         )
         posteriors = {"final": self.regression.posterior}
         if st.posterior_at_decision is not None:
@@ -443,6 +514,8 @@ class Mission:
         energy_J: float,
     ) -> StepRecord:
         nan = math.nan
+        # the bound the risk check used: mean ∓ z·sd at the planned rendezvous
+        lo, hi = confidence_bound_m(plan, self.risk.confidence_z) if plan else (nan, nan)
         if plan is not None:
             ts, es = plan.durations_s, plan.energies_J
             legs = dict(
@@ -480,6 +553,8 @@ class Mission:
             car_active=obs.car_active,
             pred_theta_mean_m=plan.rendezvous_theta_m if plan else nan,
             pred_theta_var_m2=plan.rendezvous_var_m2 if plan else nan,
+            pred_theta_lo_m=lo,
+            pred_theta_hi_m=hi,
             rho_J=rho,
             plan_ok=bool(plan.ok) if plan else False,
             solver_status=plan.status if plan else "",

@@ -37,6 +37,8 @@ class MissionSummary:
     planner_kind: str | None = None
     seed: int | None = None
     final_position_m: tuple[float, float] | None = None
+    confidence_z: float | None = None  # the bound the risk check used: mean ± z·sd
+    decision_trigger: str | None = None  # "t1" (t₁ ≤ ε) or "look_ahead"
     world_report: Any = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -74,6 +76,8 @@ class StepRecord:
     car_active: bool
     pred_theta_mean_m: float
     pred_theta_var_m2: float
+    pred_theta_lo_m: float  # the risk check's bound at the planned rendezvous (m)
+    pred_theta_hi_m: float
     rho_J: float
     plan_ok: bool
     solver_status: str

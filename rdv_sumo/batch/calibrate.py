@@ -1,0 +1,247 @@
+"""Is the risk check's bound what it says?  Calibration of the predicted car position, measured
+on run folders (summary.json + log.parquet, as `rdv-sumo run`, `batch --keep-logs` and
+`calibrate` write them).
+
+A forecast is one plan's Gaussian prediction of θ_d at its planned rendezvous time
+T = t + t₁ + t₂, with mean and sd from the log; the truth is the car's true θ at T, interpolated
+in the log (a forecast whose T falls outside the log, or where the car had left the route, is
+not scored).  Scored: every deciding-phase plan, and the plan at the decision on its own.
+
+- coverage of the central 50/90/95 % intervals, overall and by horizon tercile, with Wilson
+  95 % intervals; the risk check's own bound (the log's pred_theta_lo/hi_m) besides;
+- the PIT histogram (Φ((θ − mean)/sd) in 10 bins: flat when calibrated);
+- CRPS of the Gaussian forecast (`scoringrules`), m, and the mean 95 % width, m;
+- for committed missions: how often the energy spent from the decision to the end stayed
+  within the worst case predicted at the decision.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from statistics import NormalDist
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from rdv_sumo.batch.report import wilson_interval
+from rdv_sumo.errors import UserError
+
+LEVELS = (0.5, 0.9, 0.95)
+PIT_BINS = 10
+
+
+class CalibrationError(UserError):
+    """No run folder to read, or none with a scoreable plan."""
+
+
+@dataclass(frozen=True)
+class Forecasts:
+    """The scored forecasts of a set of runs, one row each: run, horizon_s, mean_m, sd_m,
+    lo_m, hi_m (the risk check's bound), truth_m, at_decision."""
+
+    table: pd.DataFrame
+    committed: pd.DataFrame  # per committed mission: spent_J, worst_case_J
+
+
+def read_runs(folder: str | Path) -> Iterator[tuple[str, dict[str, Any], pd.DataFrame]]:
+    """(name, summary, log) of every run folder at or below `folder` (one level: a run folder,
+    a folder of run folders, or a batch DIR with runs/)."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise CalibrationError(
+            f"{root} is not a folder; give a run folder, a folder of run "
+            "folders, or a batch DIR made with --keep-logs"
+        )
+    candidates = (
+        [root]
+        if (root / "summary.json").is_file()
+        else sorted(
+            p
+            for p in [
+                *root.iterdir(),
+                *((root / "runs").iterdir() if (root / "runs").is_dir() else []),
+            ]
+            if p.is_dir()
+        )
+    )
+    for run in candidates:
+        if not (run / "summary.json").is_file() or not (run / "log.parquet").is_file():
+            continue
+        summary = json.loads((run / "summary.json").read_text())
+        yield run.name, summary, pd.read_parquet(run / "log.parquet")
+
+
+def forecasts_of_run(name: str, summary: dict[str, Any], log: pd.DataFrame) -> pd.DataFrame:
+    """The scoreable forecasts of one run (see the module docstring)."""
+    if log.empty or summary.get("outcome") == "error":
+        return pd.DataFrame()
+    t = log["time_s"].to_numpy(float)
+    truth = log["car_theta_true_m"].to_numpy(float)
+    active = log["car_active"].to_numpy(bool)
+    decided_at = summary.get("decision_time_s")
+    at_decision = (log["time_s"] == decided_at) if decided_at is not None else False
+    chosen = log["plan_ok"].astype(bool) & ((log["phase"] == "deciding") | at_decision)
+    rows = log[chosen]
+    if rows.empty:
+        return pd.DataFrame()
+    horizon = rows["t1_s"].to_numpy(float) + rows["t2_s"].to_numpy(float)
+    when = rows["time_s"].to_numpy(float) + horizon
+    j = np.searchsorted(t, when)
+    inside = (j > 0) & (j < len(t))
+    jj = np.clip(j, 1, len(t) - 1)
+    ok = inside & active[jj - 1] & active[jj]
+    w = (when - t[jj - 1]) / np.maximum(t[jj] - t[jj - 1], 1e-12)
+    true = truth[jj - 1] + w * (truth[jj] - truth[jj - 1])
+    sd = np.sqrt(np.maximum(rows["pred_theta_var_m2"].to_numpy(float), 0.0))
+    z = float(summary.get("confidence_z") or 1.96)
+    mean = rows["pred_theta_mean_m"].to_numpy(float)
+    lo = rows["pred_theta_lo_m"].to_numpy(float) if "pred_theta_lo_m" in rows else mean - z * sd
+    hi = rows["pred_theta_hi_m"].to_numpy(float) if "pred_theta_hi_m" in rows else mean + z * sd
+    out = pd.DataFrame(
+        {
+            "run": name,
+            "time_s": rows["time_s"].to_numpy(float),
+            "horizon_s": horizon,
+            "mean_m": mean,
+            "sd_m": sd,
+            "lo_m": lo,
+            "hi_m": hi,
+            "truth_m": true,
+            "at_decision": np.asarray(
+                at_decision[chosen] if decided_at is not None else np.zeros(len(rows), bool)
+            ),
+        }
+    )
+    return out[ok & (sd > 0)].reset_index(drop=True)
+
+
+def committed_energy(name: str, summary: dict[str, Any], log: pd.DataFrame) -> dict | None:
+    """Energy spent from the decision to the end against the worst case predicted then (J),
+    for a mission that proceeded; None otherwise."""
+    if summary.get("decision") != "proceed" or summary.get("worst_case_energy_J") is None:
+        return None
+    at = log[log["time_s"] == summary.get("decision_time_s")]
+    if at.empty or summary.get("energy_left_J") is None:
+        return None
+    spent = float(at["energy_J"].iloc[0]) - float(summary["energy_left_J"])
+    return {
+        "run": name,
+        "spent_J": spent,
+        "worst_case_J": float(summary["worst_case_energy_J"]),
+        "outcome": summary.get("outcome"),
+    }
+
+
+def collect(runs: Iterable[tuple[str, dict[str, Any], pd.DataFrame]]) -> Forecasts:
+    tables, committed = [], []
+    for name, summary, log in runs:
+        tables.append(forecasts_of_run(name, summary, log))
+        if (c := committed_energy(name, summary, log)) is not None:
+            committed.append(c)
+    table = (
+        pd.concat([t for t in tables if not t.empty], ignore_index=True)
+        if any(not t.empty for t in tables)
+        else pd.DataFrame()
+    )
+    if table.empty:
+        raise CalibrationError(
+            "no scoreable plan in these runs (a plan is scored when the log "
+            "holds the car's true position at its rendezvous time)"
+        )
+    return Forecasts(table, pd.DataFrame(committed))
+
+
+def _coverage(inside: np.ndarray) -> dict[str, float]:
+    k, n = int(inside.sum()), int(inside.size)
+    lo, hi = wilson_interval(k, n)
+    return {"coverage": k / n if n else math.nan, "n": n, "wilson_lo": lo, "wilson_hi": hi}
+
+
+def scores(f: pd.DataFrame) -> dict[str, Any]:
+    """Coverage per level (and of the risk check's bound), PIT histogram, CRPS, widths."""
+    import scoringrules  # the maintained implementation of the Gaussian CRPS
+
+    u = (f["truth_m"] - f["mean_m"]) / f["sd_m"]
+    out: dict[str, Any] = {"forecasts": int(len(f))}
+    for level in LEVELS:
+        zq = NormalDist().inv_cdf(0.5 + level / 2)
+        out[f"coverage_{round(level * 100)}"] = _coverage(np.abs(u.to_numpy()) <= zq)
+    out["coverage_risk_bound"] = _coverage(
+        ((f["lo_m"] <= f["truth_m"]) & (f["truth_m"] <= f["hi_m"])).to_numpy()
+    )
+    pit = np.array([NormalDist().cdf(x) for x in u])
+    hist = np.histogram(pit, bins=PIT_BINS, range=(0.0, 1.0))[0]
+    out["pit_histogram"] = [int(h) for h in hist]
+    out["pit_ratio_min"] = float(hist.min() / (len(f) / PIT_BINS))
+    out["pit_ratio_max"] = float(hist.max() / (len(f) / PIT_BINS))
+    out["crps_m"] = float(
+        np.mean(
+            scoringrules.crps_normal(
+                f["truth_m"].to_numpy(), f["mean_m"].to_numpy(), f["sd_m"].to_numpy()
+            )
+        )
+    )
+    out["width_95_m"] = float(np.mean(2 * NormalDist().inv_cdf(0.975) * f["sd_m"]))
+    return out
+
+
+def calibration_report(fc: Forecasts) -> dict[str, Any]:
+    """Scores of every deciding-phase plan (overall and by horizon tercile) and of the plans
+    at the decision; the energy check of committed missions."""
+    f = fc.table
+    report: dict[str, Any] = {"runs": int(f["run"].nunique()), "all_plans": scores(f)}
+    edges = np.quantile(f["horizon_s"], [0.0, 1 / 3, 2 / 3, 1.0])
+    terciles = []
+    for k in range(3):
+        sel = (f["horizon_s"] >= edges[k]) & (
+            (f["horizon_s"] <= edges[k + 1]) if k == 2 else (f["horizon_s"] < edges[k + 1])
+        )
+        if sel.any():
+            terciles.append({"horizon_s": [float(edges[k]), float(edges[k + 1])], **scores(f[sel])})
+    report["by_horizon_tercile"] = terciles
+    dec = f[f["at_decision"]]
+    report["at_decision"] = scores(dec) if len(dec) else None
+    c = fc.committed
+    if len(c):
+        within = (c["spent_J"] <= c["worst_case_J"] + 1e-6).to_numpy()
+        report["committed_energy_within_worst_case"] = _coverage(within)
+    else:
+        report["committed_energy_within_worst_case"] = None
+    return report
+
+
+def format_report(r: dict[str, Any]) -> str:
+    """The report as text, one block per set of plans."""
+
+    def line(name: str, s: dict[str, Any] | None) -> list[str]:
+        if not s:
+            return [f"{name:22s} none"]
+        cov = "  ".join(
+            f"{lv}%: {s[f'coverage_{lv}']['coverage']:.3f} "
+            f"[{s[f'coverage_{lv}']['wilson_lo']:.3f}, {s[f'coverage_{lv}']['wilson_hi']:.3f}]"
+            for lv in (50, 90, 95)
+        )
+        return [
+            f"{name:22s} n = {s['forecasts']}  {cov}",
+            f"{'':22s} risk bound {s['coverage_risk_bound']['coverage']:.3f}, CRPS "
+            f"{s['crps_m']:.2f} m, 95 % width {s['width_95_m']:.1f} m, PIT bins "
+            f"{s['pit_ratio_min']:.2f}–{s['pit_ratio_max']:.2f}× uniform",
+        ]
+
+    out = [f"calibration over {r['runs']} runs"]
+    out += line("deciding-phase plans", r["all_plans"])
+    for t in r["by_horizon_tercile"]:
+        out += line(f"  T in {t['horizon_s'][0]:.0f}–{t['horizon_s'][1]:.0f} s", t)
+    out += line("at the decision", r["at_decision"])
+    c = r["committed_energy_within_worst_case"]
+    if c:
+        out.append(
+            f"committed missions     energy spent within the predicted worst case in "
+            f"{c['coverage']:.3f} of {c['n']} [{c['wilson_lo']:.3f}, {c['wilson_hi']:.3f}]"
+        )
+    return "\n".join(out)
