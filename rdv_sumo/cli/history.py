@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import pathlib
 import time
@@ -13,11 +14,20 @@ from rdv_sumo.history.make import (
     DEFAULT_PROBE_SPACING_S,
     DEFAULT_PROBES_PER_RUN,
     DEFAULT_RUNS,
+    HistoryError,
+    make_network_spread,
+    spread_meta,
 )
 from rdv_sumo.history.probes import default_workers
 from rdv_sumo.history.store import History
-from rdv_sumo.mission.profiles import default_output_path, make_and_write
+from rdv_sumo.mission.profiles import (
+    default_output_path,
+    make_and_write,
+    network_spread_path,
+    network_spread_requests,
+)
 from rdv_sumo.mission.scenario import ScenarioError, load_scenario, resolve_scenario_path
+from rdv_sumo.outputs import atomic_path
 from rdv_sumo.viz.history import write_history_plot
 
 
@@ -57,7 +67,51 @@ def _summary_lines(
     return lines
 
 
+def cmd_network_spread(args: argparse.Namespace) -> int:
+    """Fit σ²_proc(T) of the scenario's network over --routes random routes and keep it in the
+    user cache, where `[regression] model = "calibrated"` missions on that network find it."""
+    scenario = load_scenario(resolve_scenario_path(args.scenario))
+    if args.routes < 1:
+        raise ScenarioError(f"--routes must be at least 1, got {args.routes}")
+    start = time.perf_counter()
+    requests = network_spread_requests(scenario, args.routes)
+    try:
+        fit, probes = make_network_spread(
+            requests,
+            runs_per_route=args.runs,
+            seed=args.seed or 0,
+            workers=args.workers,
+            probes_per_run=args.probes,
+            probe_spacing_s=args.probe_spacing,
+            progress=not args.no_progress,
+        )
+    except HistoryError as err:
+        raise ScenarioError(f"{scenario.source}: {err}") from None
+    out = pathlib.Path(args.out) if args.out else network_spread_path(requests[0].network_path)
+    meta = {
+        **spread_meta(fit, "network", held_out="speed-limit profiles: not fitted to traces"),
+        "network": scenario.world_config.network,
+        "routes": args.routes,
+        "runs_per_route": args.runs,
+        "probes": probes,
+        "seed": args.seed or 0,
+    }
+    with atomic_path(out) as tmp:
+        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    q, tau = fit.spread.speed_var_m2ps2, fit.spread.correlation_time_s
+    print(
+        f"spread     {scenario.world_config.network}: q = {q:.2f} (m/s)², τ = {tau:.1f} s "
+        f"from {probes} probes on {args.routes} routes "
+        f"({time.perf_counter() - start:.0f} s)"
+    )
+    print(f"file       {out}")
+    print(f"registry   spread = {{ speed_var_m2ps2 = {q:.2f}, correlation_time_s = {tau:.1f} }}")
+    return 0
+
+
 def cmd_history(args: argparse.Namespace) -> int:
+    if args.network_spread:
+        return cmd_network_spread(args)
     scenario = load_scenario(resolve_scenario_path(args.scenario))
     out = pathlib.Path(args.out) if args.out else default_output_path(scenario)
     workers = default_workers(args.runs) if args.workers is None else args.workers
@@ -143,5 +197,15 @@ def add_cli(sub: argparse._SubParsersAction) -> None:
         f"(default {DEFAULT_PROBE_SPACING_S:g})",
     )
     p.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
+    p.add_argument(
+        "--network-spread",
+        action="store_true",
+        help="instead: fit the process spread σ²_proc(T) of the scenario's network on probes "
+        "along --routes random routes (--runs SUMO runs each) and keep it in the user cache "
+        "for [regression] model = 'calibrated'",
+    )
+    p.add_argument(
+        "--routes", type=int, default=20, help="routes for --network-spread (default 20)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_history)

@@ -340,6 +340,11 @@ class RegressionConfig:
     rff_signal_std_mps: float = 1.0
     rff_seed: int = 0
     prior_source: str = "config"  # config: the values above | history: fitted from SUMO probes
+    # paper: Var = ψᵀΣψ (+ Var θ₀) at the assumed noise | calibrated: the noise learned (s²) and
+    # the process spread σ²_proc(T) added (`core.prediction`)
+    model: str = "paper"
+    spread: str = "network"  # calibrated: σ²_proc fitted for the network | for the profile file
+    noise_prior_samples: float = 10.0  # calibrated: the weight of σ₀² in the learned noise
 
     __optional__ = (
         "rff_features",
@@ -347,6 +352,8 @@ class RegressionConfig:
         "rff_signal_std_mps",
         "rff_seed",
         "prior_source",
+        "spread",
+        "noise_prior_samples",
     )
 
     def __post_init__(self) -> None:
@@ -354,6 +361,12 @@ class RegressionConfig:
             raise ValueError("basis must be 'polynomial' or 'rff'")
         if self.prior_source not in ("config", "history"):
             raise ValueError("prior_source must be 'config' or 'history'")
+        if self.model not in ("paper", "calibrated"):
+            raise ValueError("model must be 'paper' (the paper's variance) or 'calibrated'")
+        if self.spread not in ("network", "profile"):
+            raise ValueError("spread must be 'network' or 'profile'")
+        if self.noise_prior_samples <= 0:
+            raise ValueError("noise_prior_samples must be positive")
         if self.degree < 1:
             raise ValueError("degree must be at least 1")
         if self.prior_variance <= 0:

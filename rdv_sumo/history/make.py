@@ -15,7 +15,12 @@ import pathlib
 from dataclasses import dataclass
 from functools import lru_cache
 
-from rdv_sumo.core.regression import Basis
+import numpy as np
+import pandas as pd
+
+from rdv_sumo.core.measurement import MeasurementModel
+from rdv_sumo.core.profile import HistoricalProfile
+from rdv_sumo.core.regression import Basis, Posterior, Psi, make_psi
 from rdv_sumo.errors import UserError
 from rdv_sumo.history.fit import (
     DEFAULT_MIN_FRACTION,
@@ -23,12 +28,16 @@ from rdv_sumo.history.fit import (
     basis_descriptor,
     build_profile,
     fit_prior,
+    tabulated,
     time_bins,
 )
 from rdv_sumo.history.probes import ProbeSetup, collect_traces, plan_runs
+from rdv_sumo.history.spread_fit import Replay, SpreadFit, fit_process_spread, replay_trace
 from rdv_sumo.history.store import FORMAT, History
 from rdv_sumo.worlds.sumo.config import SumoWorldConfig
 from rdv_sumo.worlds.sumo.install import sumo_version
+
+_STREAM_SPREAD = 21  # the replays' measurement noise: a random stream of its own
 
 
 class HistoryError(UserError):
@@ -74,6 +83,12 @@ class HistoryRequest:
     time_step_s: float
     max_trace_s: float
     basis: Basis
+    # What the missions' predictor is, for fitting the process spread on replays: its prior,
+    # its measurement noise, and the profile it predicts with (None: the history's own, then
+    # cross-fitted on the other half of the runs).
+    prior: Posterior | None = None
+    measurement: MeasurementModel | None = None
+    mission_profile: HistoricalProfile | None = None
 
 
 def make_history(
@@ -152,4 +167,110 @@ def make_history(
         "warmup_s": cfg.warmup_s,
         "time_to_teleport_s": cfg.time_to_teleport_s,
     }
+    if request.prior is not None and request.measurement is not None:
+        fit = fit_spread(request, [traces], [None], seed)
+        meta["spread"] = spread_meta(fit, "route", held_out="2-fold by run")
     return History(profile, traces, meta)
+
+
+def spread_meta(fit: SpreadFit, scope: str, held_out: str) -> dict:
+    """The fitted spread as it is stored (profile file metadata, network spread file)."""
+    return {
+        "speed_var_m2ps2": fit.spread.speed_var_m2ps2,
+        "correlation_time_s": fit.spread.correlation_time_s,
+        "scope": scope,
+        "held_out": held_out,
+        "bin_horizon_s": fit.bin_horizon_s.tolist(),
+        "bin_extra_var_m2": fit.bin_extra_var_m2.tolist(),
+        "bin_pairs": fit.bin_count.tolist(),
+    }
+
+
+def fit_spread(
+    request: HistoryRequest,
+    trace_sets: list[pd.DataFrame],
+    profiles: list[HistoricalProfile | None],
+    seed: int,
+) -> SpreadFit:
+    """Replay the missions' predictor on every probe trace and fit σ²_proc(T) to the pooled
+    residuals.  A set with a profile (speed limits: not learned from the traces) replays on
+    all its traces; one without is cross-fitted: the profile of the even runs predicts the
+    odd runs' traces and the other way round, so no trace is scored by its own mean."""
+    assert request.prior is not None and request.measurement is not None
+    rng = np.random.default_rng([seed, _STREAM_SPREAD])
+    horizon = request.max_trace_s + 120.0
+    replays = []
+    for traces, profile in zip(trace_sets, profiles, strict=True):
+        folds = (
+            [(traces, traces)]
+            if profile is not None
+            else [(traces[traces["run"] % 2 == k], traces[traces["run"] % 2 != k]) for k in (0, 1)]
+        )
+        for learn, score in folds:
+            if learn.empty or score.empty:
+                continue
+            learned = None if profile is not None else build_profile(learn)
+            tables: dict[int, tuple[HistoricalProfile, Psi]] = {}  # per bin: profile, ψ
+            for _, g in score.groupby(["run", "probe"], sort=True):
+                b = int(g["bin"].iloc[0])
+                if b not in tables:
+                    prof = profile if learned is None else tabulated(learned, b)
+                    tables[b] = (prof, make_psi(request.basis, prof, horizon, request.time_step_s))
+                prof, psi = tables[b]
+                replays.append(
+                    replay_trace(
+                        g["t_s"].to_numpy(),
+                        g["theta_m"].to_numpy(),
+                        g["theta_dot_mps"].to_numpy(),
+                        request.basis,
+                        request.prior,
+                        request.measurement.speed_noise_std_mps,
+                        request.measurement.position_noise_std_m,
+                        prof.mean,
+                        psi.cumulative,
+                        rng,
+                    )
+                )
+    return fit_process_spread(Replay.concat(replays))
+
+
+def _route_seed(seed: int, route: int) -> int:
+    """The probe runs' base seed for one route of a network spread (a stream of its own)."""
+    return int(
+        np.random.SeedSequence([int(seed), _STREAM_SPREAD, route]).generate_state(1)[0] % 2**31
+    )
+
+
+def make_network_spread(
+    requests: list[HistoryRequest],
+    runs_per_route: int = 2,
+    seed: int = 0,
+    workers: int | None = None,
+    probes_per_run: int = DEFAULT_PROBES_PER_RUN,
+    probe_spacing_s: float = DEFAULT_PROBE_SPACING_S,
+    progress: bool = True,
+) -> tuple[SpreadFit, int]:
+    """σ²_proc(T) of a whole network: probes on every route of `requests` (routes drawn by
+    seed), each replayed with the profile its missions predict with.  Returns the fit and the
+    number of probe traces."""
+    trace_sets, profiles = [], []
+    for k, req in enumerate(requests):
+        cfg = req.sumo
+        _, plan = plan_runs(
+            time_bins(cfg.demand.periods, cfg.demand.scale),
+            cfg.warmup_s,
+            runs_per_route,
+            seed + 1000 * k,
+            probes_per_run,
+            probe_spacing_s,
+            req.time_step_s,
+        )
+        setup = ProbeSetup(cfg, req.route_edges, req.time_step_s, req.max_trace_s)
+        traces = collect_traces(setup, plan, workers=workers, progress=progress)
+        if not traces.empty:
+            trace_sets.append(traces)
+            profiles.append(req.mission_profile)
+    if not trace_sets:
+        raise HistoryError("no probe car entered any of the routes; reduce the demand")
+    n = sum(int(t.groupby(["run", "probe"]).ngroups) for t in trace_sets)
+    return fit_spread(requests[0], trace_sets, profiles, seed), n

@@ -15,10 +15,11 @@ from rdv_sumo.core.regression import (
     make_psi,
     profile_weights,
 )
+from rdv_sumo.core.spread import NoiseScale
 from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.loop import Mission, MissionResult
-from rdv_sumo.mission.profiles import prior_for_mission, profile_for_mission
+from rdv_sumo.mission.profiles import prior_for_mission, profile_for_mission, spread_for_mission
 from rdv_sumo.mission.records import MissionSummary
 from rdv_sumo.mission.run_files import run_files
 from rdv_sumo.mission.scenario import Scenario
@@ -96,8 +97,20 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
     # ψ must cover every time a plan may query: warm-up, the whole mission and a horizon.
     horizon = m.warmup_steps * m.time_step_s + m.max_duration_s + scenario.planner.horizon_s + 60.0
     psi = make_psi(basis, profile, horizon, m.time_step_s)
+    reg = scenario.regression
     planner = RendezvousPlanner(
-        scenario.planner, uas, world.path, psi, basis.dim, scenario.risk.confidence_z
+        scenario.planner,
+        uas,
+        world.path,
+        psi,
+        basis.dim,
+        scenario.risk.confidence_z,
+        spread_for_mission(scenario, world),
+    )
+    noise = (
+        NoiseScale.prior(scenario.measurement.speed_noise_std_mps, reg.noise_prior_samples)
+        if reg.model == "calibrated"
+        else None
     )
     return Mission(
         world,
@@ -108,6 +121,7 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
         scenario.risk,
         m,
         theta_var_m2=scenario.measurement.position_noise_std_m**2,
+        noise_scale=noise,
     )
 
 

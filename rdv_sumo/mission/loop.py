@@ -36,6 +36,7 @@ from rdv_sumo.core.risk import (
     decide,
     look_ahead_fires,
 )
+from rdv_sumo.core.spread import NoiseScale, innovation
 from rdv_sumo.core.uas import UAS, UASConfig
 from rdv_sumo.mission.records import MissionSummary, Outcome, StepRecord, finite_or_none
 from rdv_sumo.worlds.base import Observation, World
@@ -133,7 +134,9 @@ class Mission:
         risk_config: RiskConfig,
         config: MissionConfig,
         theta_var_m2: float = 0.0,
+        noise_scale: NoiseScale | None = None,
     ) -> None:
+        """`noise_scale`: the calibrated model's learned noise (None: the paper's, assumed)."""
         self.world = world
         self.planner = planner
         self.regression = regression
@@ -142,6 +145,7 @@ class Mission:
         self.risk = risk_config
         self.config = config
         self.theta_var_m2 = theta_var_m2
+        self.noise_scale = noise_scale
         self.uas = UAS.at_start(uas_config)
         self.samples: list[tuple[float, float]] = []
         # The car's measured offset across the route (its lane): a running mean, so the GNSS
@@ -156,6 +160,12 @@ class Mission:
             self._lateral_m.append(lateral_offset_m(path, obs.theta_meas_m, obs.car_xy_meas_m))
         if self.planner.config.variant.learns and obs.car_active:
             h = float(self.profile.mean(obs.car_time_s))
+            if self.noise_scale is not None:  # the innovation before the sample is learned
+                reg = self.regression
+                e, s = innovation(
+                    reg.basis, reg.posterior, reg.noise_var, h, obs.theta_dot_meas_mps
+                )
+                self.noise_scale = self.noise_scale.update(e, s)
             self.regression.update(h, obs.theta_dot_meas_mps)
             self.samples.append((h, obs.theta_dot_meas_mps))
 
@@ -168,6 +178,7 @@ class Mission:
             posterior=self.regression.posterior,
             theta0_var_m2=self.theta_var_m2,
             rendezvous_offset_m=self._rendezvous_offset(obs),
+            parameter_var_scale=self.noise_scale.scale if self.noise_scale is not None else 1.0,
         )
 
     def _rendezvous_offset(self, obs: Observation) -> tuple[float, float]:

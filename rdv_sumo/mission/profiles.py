@@ -10,12 +10,15 @@ another network or route is refused.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import pathlib
 import sys
 from typing import Any
 
 from rdv_sumo.core.profile import TabulatedProfile
 from rdv_sumo.core.regression import Basis, Posterior
+from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.history.fit import basis_descriptor, fit_prior
 from rdv_sumo.history.make import (
     DEFAULT_RUNS,
@@ -33,6 +36,7 @@ from rdv_sumo.history.store import (
 from rdv_sumo.mission.scenario import Scenario, ScenarioError
 from rdv_sumo.shipped import cache_dir, is_shipped
 from rdv_sumo.worlds.registry import WORLDS
+from rdv_sumo.worlds.sumo.networks import network_spread
 
 
 def _sumo_scenario(scenario: Scenario) -> None:
@@ -72,14 +76,20 @@ def history_file(scenario: Scenario) -> pathlib.Path:
     return path.resolve()
 
 
-def history_request(scenario: Scenario) -> HistoryRequest:
-    """The route, network and step of the scenario's missions, as a history needs them (the
-    route is the one the scenario's own seed draws; no SUMO is started here)."""
+def history_request(scenario: Scenario, seed: int | None = None) -> HistoryRequest:
+    """The route, network and step of the scenario's missions, as a history needs them, and the
+    predictor to replay for the spread (the route is the one `seed`, default the scenario's,
+    draws; no SUMO is started here)."""
     _sumo_scenario(scenario)
     step = scenario.mission.time_step_s
     world = WORLDS[scenario.world].make(
-        scenario.world_config, scenario.seed, step, scenario.measurement, profile=None
+        scenario.world_config,
+        scenario.seed if seed is None else seed,
+        step,
+        scenario.measurement,
+        profile=None,
     )
+    reg = scenario.regression
     return HistoryRequest(
         name=scenario.name,
         sumo=scenario.world_config,
@@ -88,8 +98,70 @@ def history_request(scenario: Scenario) -> HistoryRequest:
         route_length_m=world.geometry.length_m,
         time_step_s=step,
         max_trace_s=scenario.mission.max_duration_s + scenario.mission.warmup_steps * step,
-        basis=scenario.regression.make_basis(),
+        basis=reg.make_basis(),
+        prior=reg.prior(),
+        measurement=scenario.measurement,
+        mission_profile=world.default_profile()
+        if scenario.history.kind == "speed_limits"
+        else None,
     )
+
+
+def network_spread_requests(scenario: Scenario, routes: int) -> list[HistoryRequest]:
+    """One request per route drawn by seeds 0 … routes − 1 on the scenario's network (its
+    origin and destination let go), each predicted with that route's speed limits."""
+    _sumo_scenario(scenario)
+    target = dataclasses.replace(
+        scenario.world_config.target,
+        origin_edge=None,
+        destination_edge=None,
+        via_edges=(),
+        origin_lonlat=None,
+        destination_lonlat=None,
+    )
+    free = dataclasses.replace(
+        scenario,
+        world_config=dataclasses.replace(scenario.world_config, target=target),
+        history=dataclasses.replace(scenario.history, kind="speed_limits"),
+    )
+    return [history_request(free, seed=k) for k in range(routes)]
+
+
+def network_spread_path(network_path: pathlib.Path) -> pathlib.Path:
+    """Where a network's fitted spread is kept: the user cache, by the network file's hash."""
+    stem = network_path.name.split(".")[0]
+    return cache_dir("spreads") / f"{stem}-{network_sha256(network_path)[:12]}.json"
+
+
+def spread_for_mission(scenario: Scenario, world: Any) -> ProcessSpread:
+    """σ²_proc of the calibrated model: from the profile file ([regression] spread =
+    "profile", fitted on its probes) or for the network ("network": a spread fitted with
+    `rdv-sumo history SCENARIO --network-spread`, else the registry's); none for the paper's."""
+    reg = scenario.regression
+    if reg.model != "calibrated":
+        return ProcessSpread()
+    if reg.spread == "profile":
+        history, _ = _mission_history(scenario, world)
+        stored = history.meta.get("spread")
+        if not stored:
+            raise ScenarioError(
+                f"{scenario.source} [regression]: spread = 'profile', but "
+                f"{history_file(scenario)} holds no fitted spread; make it again with "
+                f"`rdv-sumo history {scenario.source}`"
+            )
+        return ProcessSpread(stored["speed_var_m2ps2"], stored["correlation_time_s"])
+    path = getattr(world, "network_path", None)
+    if path is not None and network_spread_path(path).is_file():
+        stored = json.loads(network_spread_path(path).read_text())
+        return ProcessSpread(stored["speed_var_m2ps2"], stored["correlation_time_s"])
+    shipped = network_spread(scenario.world_config.network) if path is not None else None
+    if shipped is None:
+        raise ScenarioError(
+            f"{scenario.source} [regression]: model = 'calibrated' needs the process spread of "
+            f"network {getattr(scenario.world_config, 'network', '?')!r}, and none is fitted; fit "
+            f"it with `rdv-sumo history {scenario.source} --network-spread`"
+        )
+    return shipped
 
 
 def make_and_write(

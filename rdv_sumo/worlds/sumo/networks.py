@@ -23,6 +23,7 @@ import tomllib
 from dataclasses import dataclass
 from functools import lru_cache
 
+from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.shipped import cache_dir as shipped_cache_dir
 from rdv_sumo.shipped import shipped_dir
 from rdv_sumo.worlds.base import WorldError
@@ -50,6 +51,7 @@ class NetworkEntry:
     description: str = ""
     path: str = ""
     options: tuple[str, ...] = ()
+    spread: tuple[float, float] | None = None  # the fitted (q (m/s)², τ s) of its traffic
 
 
 @lru_cache(maxsize=1)
@@ -75,6 +77,7 @@ def _registry() -> dict[str, NetworkEntry]:
             description=str(table.get("description", "")),
             path=str(table.get("path", "")),
             options=tuple(str(o) for o in table.get("options", ())),
+            spread=_spread_of(name, table.get("spread")),
         )
     return entries
 
@@ -92,6 +95,23 @@ def network_description(name: str) -> str:
 def cache_dir() -> pathlib.Path:
     """Where generated networks are kept: $RDV_SUMO_CACHE/networks or ~/.cache/rdv-sumo/networks."""
     return shipped_cache_dir("networks")
+
+
+def _spread_of(name: str, table: object) -> tuple[float, float] | None:
+    if table is None:
+        return None
+    if not (isinstance(table, dict) and {"speed_var_m2ps2", "correlation_time_s"} <= set(table)):
+        raise WorldError(
+            f"{REGISTRY_FILE}: network {name!r}: spread needs speed_var_m2ps2 and "
+            "correlation_time_s (as `rdv-sumo history --network-spread` prints)"
+        )
+    return (float(table["speed_var_m2ps2"]), float(table["correlation_time_s"]))
+
+
+def network_spread(name: str) -> ProcessSpread | None:
+    """The process spread fitted for a registered network, None for others."""
+    entry = _registry().get(name)
+    return ProcessSpread(*entry.spread) if entry is not None and entry.spread else None
 
 
 def resolve_network(name_or_path: str) -> pathlib.Path:
