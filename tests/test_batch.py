@@ -443,3 +443,46 @@ def test_report_on_a_hand_made_dataset(tmp_path, capsys):
     assert main(["report", str(out), "--no-figures", "--reference", "none"]) == 0
     printed = capsys.readouterr().out
     assert "hand: 20 of 20 missions" in printed and "Δ success" not in printed
+
+
+def test_operating_curves_count_deliveries_misses_and_failures():
+    from rdv_sumo.batch.report import operating_curve_data, safety_outcome
+
+    rows = pd.DataFrame(
+        [
+            {
+                "base": "b",
+                "planner.kind": "risk_aware",
+                "uas.initial_energy_J": 2000.0,
+                "outcome": o,
+                "decision": d,
+            }
+            for o, d in [
+                ("rendezvous", "proceed"),
+                ("abort", "proceed"),
+                ("abort", "abort"),
+                ("failure", "proceed"),
+                ("error", None),
+                ("rendezvous", "proceed"),
+            ]
+        ]
+    )
+    assert [safety_outcome(r) for _, r in rows.iterrows()] == [
+        "delivered",
+        "committed_miss",
+        None,
+        "battery_failure",
+        None,
+        "delivered",
+    ]
+    data = operating_curve_data(
+        rows, ["base", "planner.kind", "uas.initial_energy_J"], {"base": {}, "planner.kind": {}}
+    )
+    (rec,) = data.to_dict("records")
+    assert (rec["ran"], rec["delivered"], rec["committed_miss"], rec["battery_failure"]) == (
+        5,
+        2,
+        1,
+        1,
+    )
+    assert rec["budget_J"] == 2000.0 and rec["series"] == "risk_aware"

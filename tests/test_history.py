@@ -512,3 +512,40 @@ def test_history_help_names_the_default_output(capsys: pytest.CaptureFixture[str
     text = " ".join(capsys.readouterr().out.split())
     for option in ("--runs", "--seed", "--out", "--workers", "profiles/NAME.parquet"):
         assert option in text
+
+
+@pytest.mark.sumo
+def test_the_profile_file_carries_a_spread_fitted_on_held_out_runs(busy: History) -> None:
+    """Traffic makes the car's future spread beyond the regression's own variance: the file
+    made among 1800 veh/h holds the fitted σ²_proc, per horizon bin and as (q, τ)."""
+    spread = busy.meta["spread"]
+    assert spread["scope"] == "route" and spread["held_out"] == "2-fold by run"
+    assert spread["speed_var_m2ps2"] > 0.0 and spread["correlation_time_s"] > 0.0
+    assert len(spread["bin_horizon_s"]) == len(spread["bin_extra_var_m2"]) >= 3
+
+
+@pytest.mark.sumo
+def test_network_spread_over_random_routes(tmp_path: pathlib.Path, capsys) -> None:
+    scenario = write_scenario(tmp_path / "net.toml", sumo__demand__periods=BUSY_PERIODS)
+    out = tmp_path / "spread.json"
+    assert (
+        cli.main(
+            [
+                "history",
+                str(scenario),
+                "--network-spread",
+                "--routes",
+                "2",
+                "--runs",
+                "1",
+                "--out",
+                str(out),
+                *SMALL,
+            ]
+        )
+        == 0
+    )
+    stored = json.loads(out.read_text())
+    assert stored["scope"] == "network" and stored["routes"] == 2 and stored["probes"] >= 2
+    assert stored["speed_var_m2ps2"] >= 0.0 and stored["correlation_time_s"] > 0.0
+    assert "registry   spread = {" in capsys.readouterr().out

@@ -564,6 +564,82 @@ def parse_reference(text: str | None) -> tuple[str, Any] | None:
     return key.strip(), parsed
 
 
+BUDGET_KEY = "uas.initial_energy_J"
+SAFETY = ("delivered", "committed_miss", "battery_failure")
+SAFETY_LABELS = {
+    "delivered": "deliveries",
+    "committed_miss": "committed misses",
+    "battery_failure": "battery failures",
+}
+
+
+def safety_outcome(row: pd.Series) -> str | None:
+    """delivered (rendezvous); committed_miss (proceeded, then gave up and landed: outcome
+    abort after a proceed); battery_failure (energy below zero or not landed by the end);
+    None for a plain abort or an error."""
+    if row["outcome"] == "rendezvous":
+        return "delivered"
+    if row["outcome"] == "failure":
+        return "battery_failure"
+    if row["outcome"] == "abort" and row.get("decision") == "proceed":
+        return "committed_miss"
+    return None
+
+
+def operating_curve_data(
+    rows: pd.DataFrame, by: Sequence[str], labels: dict[str, dict[Any, str]]
+) -> pd.DataFrame:
+    """Per panel (the base scenario) and planner setting (every other swept key but the
+    budget), per initial energy: missions run, deliveries, committed misses and battery
+    failures (counts), for the operating curves."""
+    ok = rows[rows["outcome"] != "error"]
+    series_keys = [k for k in by if k not in (BUDGET_KEY, "base")]
+    panel_key = "base" if "base" in by else None
+    kind = ok.apply(safety_outcome, axis=1)
+    records = []
+    group_keys = [k for k in (panel_key, *series_keys, BUDGET_KEY) if k]
+    for values, sub in ok.groupby(
+        [ok[k].map(_normalise) for k in group_keys], dropna=False, sort=True
+    ):
+        values = values if isinstance(values, tuple) else (values,)
+        named = dict(zip(group_keys, values, strict=True))
+        series = (
+            ", ".join(labels.get(k, {}).get(named[k], _fmt_value(named[k])) for k in series_keys)
+            or "all"
+        )
+        rec = {
+            "panel": labels.get("base", {}).get(named.get("base"), named.get("base", "")),
+            "series": series,
+            "budget_J": float(named[BUDGET_KEY]),
+            "ran": len(sub),
+        }
+        for k in SAFETY:
+            rec[k] = int((kind.loc[sub.index] == k).sum())
+        records.append(rec)
+    return pd.DataFrame(records)
+
+
+def format_operating_curves(data: pd.DataFrame) -> str:
+    """One line per panel, series and budget: deliveries, committed misses, battery failures,
+    and the committed misses pooled over budgets with their Wilson interval."""
+    lines = [
+        "operating curves (counts of missions run): budget J, delivered, committed "
+        "misses, battery failures"
+    ]
+    for (panel, series), sub in data.groupby(["panel", "series"], sort=False):
+        cells = "  ".join(
+            f"{r.budget_J:.0f}: {r.delivered}/{r.committed_miss}/{r.battery_failure} of {r.ran}"
+            for r in sub.itertuples()
+        )
+        n, misses = int(sub["ran"].sum()), int(sub["committed_miss"].sum())
+        lo, hi = wilson_interval(misses, n)
+        lines.append(
+            f"{panel} | {series}: {cells}  — misses pooled {misses}/{n} "
+            f"[{lo:.3f}, {hi:.3f}], battery failures {int(sub['battery_failure'].sum())}"
+        )
+    return "\n".join(lines)
+
+
 def build_report(
     out_dir: str | Path,
     by: Sequence[str] | None = None,
@@ -619,6 +695,10 @@ def build_report(
                 "how often only one of the two delivered / failed"
             )
             parts.append(format_comparison(comparison, strata, labels, rkey))
+    curves = None
+    if BUDGET_KEY in keys:
+        curves = operating_curve_data(rows, keys, labels)
+        parts.append(format_operating_curves(curves))
     text = "\n\n".join(parts) + "\n"
 
     rdir = Path(report_dir) if report_dir else out / "report"
@@ -648,6 +728,10 @@ def build_report(
         color = reference[0] if reference is not None else (keys[0] if keys else None)
         rho = rho_data(rows, keys, color, labels, meta)
         figs["rho_at_decision.png"] = rho_figure(rho.points, rho.panels, rho.series, rho.outcomes)
+        if curves is not None:
+            from rdv_sumo.viz.report import operating_curve_figure
+
+            figs["operating_curves.png"] = operating_curve_figure(curves)
         for name, fig in figs.items():
             write_figure(rdir / name, fig)
             files.append(rdir / name)

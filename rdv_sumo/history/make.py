@@ -168,8 +168,12 @@ def make_history(
         "time_to_teleport_s": cfg.time_to_teleport_s,
     }
     if request.prior is not None and request.measurement is not None:
-        fit = fit_spread(request, [traces], [None], seed)
-        meta["spread"] = spread_meta(fit, "route", held_out="2-fold by run")
+        try:
+            fit = fit_spread(request, [traces], [request.mission_profile], seed)
+        except ValueError:  # too few probes for a spread: the file has none (the paper model)
+            fit = None
+        if fit is not None:
+            meta["spread"] = spread_meta(fit, "route", held_out="2-fold by run")
     return History(profile, traces, meta)
 
 
@@ -210,12 +214,18 @@ def fit_spread(
             if learn.empty or score.empty:
                 continue
             learned = None if profile is not None else build_profile(learn)
-            tables: dict[int, tuple[HistoricalProfile, Psi]] = {}  # per bin: profile, ψ
+            tables: dict[int, tuple[HistoricalProfile, Psi] | None] = {}  # per bin: profile, ψ
             for _, g in score.groupby(["run", "probe"], sort=True):
                 b = int(g["bin"].iloc[0])
                 if b not in tables:
-                    prof = profile if learned is None else tabulated(learned, b)
+                    try:
+                        prof = profile if learned is None else tabulated(learned, b)
+                    except ValueError:  # too few probes of this bin in the other fold
+                        tables[b] = None
+                        continue
                     tables[b] = (prof, make_psi(request.basis, prof, horizon, request.time_step_s))
+                if tables[b] is None:
+                    continue
                 prof, psi = tables[b]
                 replays.append(
                     replay_trace(

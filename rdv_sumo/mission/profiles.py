@@ -175,7 +175,8 @@ def make_and_write(
     `out` (its figure is the caller's: `rdv_sumo.viz.history`)."""
     try:
         history = make_history(
-            history_request(scenario),
+            # the file's missions predict with its own profile: the spread is cross-fitted
+            dataclasses.replace(history_request(scenario), mission_profile=None),
             runs=runs,
             seed=scenario.seed if seed is None else int(seed),
             **options,

@@ -138,3 +138,38 @@ def rho_figure(
         style.style_axes(ax, axis="y")
     _legend(fig, axes, [s for s in series if s])
     return fig
+
+
+def operating_curve_figure(data: pd.DataFrame) -> Any:
+    """Deliveries, committed misses and battery failures (rows) against the initial energy,
+    one panel column per base scenario and one line per planner setting."""
+    panels = _in_order(data["panel"])
+    rows = (
+        ("delivered", "deliveries"),
+        ("committed_miss", "committed misses"),
+        ("battery_failure", "battery failures"),
+    )
+    fig = style.figure(4.0 * len(panels), 7.5, layout="constrained")
+    axes = fig.subplots(len(rows), len(panels), squeeze=False, sharex="col")
+    for j, panel in enumerate(panels):
+        sub = data[data["panel"] == panel]
+        for i, (column, label) in enumerate(rows):
+            ax = axes[i, j]
+            for series, line in sub.groupby("series", sort=False):
+                line = line.sort_values("budget_J")
+                ax.plot(
+                    line["budget_J"],
+                    line[column] / line["ran"],
+                    marker="o",
+                    ms=3,
+                    lw=1.2,
+                    label=series,
+                )
+            ax.set_ylabel(f"{label} (share of missions)" if j == 0 else "")
+            if i == 0:
+                ax.set_title(str(panel))
+            if i == len(rows) - 1:
+                ax.set_xlabel("initial energy (J)")
+            ax.set_ylim(bottom=0.0)
+    _legend(fig, list(axes.ravel()))
+    return fig
