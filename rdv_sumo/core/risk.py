@@ -110,7 +110,9 @@ def confidence_bound_m(plan: Plan, z: float) -> tuple[float, float]:
     return plan.rendezvous_theta_m - z * sd, plan.rendezvous_theta_m + z * sd
 
 
-_COARSE_S, _FINE_S = 0.5, 0.05  # meeting-time grids (s): a coarse pass, then around its best
+# Meeting-time grids (s): a coarse pass (every 0.5 s for the first minute after the PNR, every
+# 5 s after), then every 0.05 s around its best.
+_COARSE_S, _FAR_S, _FINE_S, _NEAR_S = 0.5, 5.0, 0.05, 60.0
 
 
 def meeting_energy_J(
@@ -148,12 +150,17 @@ def meeting_energy_J(
     first, last = t1_s + dwell_s, horizon_s - dwell_s
     if last < first:
         return float("inf")
-    coarse = np.append(np.arange(first, last, _COARSE_S), last)
+    # Fine where meetings are cheap (soon after the PNR), sparse out to the horizon.
+    near = min(last, first + _NEAR_S)
+    coarse = np.unique(
+        np.concatenate([np.arange(first, near, _COARSE_S), np.arange(near, last, _FAR_S), [last]])
+    )
     c = cost(coarse)
     k = int(np.argmin(c))
     if not np.isfinite(c[k]):
         return float("inf")
-    fine = np.arange(max(first, coarse[k] - _COARSE_S), min(last, coarse[k] + _COARSE_S), _FINE_S)
+    step = _COARSE_S if coarse[k] < near else _FAR_S
+    fine = np.arange(max(first, coarse[k] - step), min(last, coarse[k] + step), _FINE_S)
     return float(min(c[k], cost(fine).min(initial=np.inf)))
 
 
@@ -171,10 +178,19 @@ def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> Wo
     x1, t1 = plan.waypoints_m[0], plan.decision_time_s
     pred = ctx.prediction
 
+    memo: dict[str, tuple[np.ndarray, tuple[np.ndarray, ...]]] = {}
+
+    def trajectories(T: np.ndarray) -> tuple[np.ndarray, ...]:
+        # The three trajectories share their (coarse) grid: ψ and Var once per grid.
+        last = memo.get("last")
+        if last is None or last[0].shape != T.shape or not np.array_equal(last[0], T):
+            mean, var = pred.mean_var(T)
+            sd = np.sqrt(var)
+            memo["last"] = (T, (mean, mean - z * sd, mean + z * sd))
+        return memo["last"][1]
+
     def along(which: int) -> Callable[[np.ndarray], np.ndarray]:
-        if which == 0:
-            return lambda T: pred.mean_var(T)[0]
-        return lambda T: pred.bound_m(T, z)[which - 1]
+        return lambda T: trajectories(T)[which]
 
     costs = [
         meeting_energy_J(
