@@ -375,3 +375,48 @@ def test_a_solver_that_fails_on_a_feasible_problem_is_called_a_solver_failure(mo
     plan = planner.solve(first_inputs(blr))
     assert not plan.ok and plan.failure == "solver", plan.status
     assert plan.status.startswith("solver failure: a feasible point exists")
+
+
+def test_the_robust_plan_keeps_a_flyable_meeting_at_both_ends_of_the_bound():
+    """Robust with the flyable worst case: its recourse meets a car driving along each end of
+    the bound, θ(T) = E ± z·sd, within v_max and the energy, checked here in numpy."""
+    from rdv_sumo.core.path import LinePath
+    from rdv_sumo.core.regression import make_psi
+    from rdv_sumo.core.spread import ProcessSpread
+    from rdv_sumo.core.uas import UASConfig
+
+    from conftest import BASIS, PROFILE
+
+    spread = ProcessSpread(4.0, 10.0)
+    planner = RendezvousPlanner(
+        PlannerConfig(kind="robust"),
+        UASConfig(),
+        LinePath(),
+        make_psi(BASIS, PROFILE, 1000.0),
+        BASIS.dim,
+        1.96,
+        spread,
+        "flyable",
+    )
+    blr, _ = warm_regression(0)
+    # the UAS waits ahead of the car on the road p(θ) = (θ, θ): both ends come towards it
+    inputs = PlanInputs((250.0, 260.0), 7900.0, 0.0, 0.0, blr.posterior)
+    plan = planner.solve(inputs)
+    assert plan.ok, plan.status
+    assert plan.recourse_s.shape == (4,)
+    u = planner.uas
+    x1, t1 = plan.waypoints_m[0], plan.decision_time_s
+    for k, end in enumerate(planner.prediction(inputs).bound_m(plan.recourse_s[[0, 2]], 1.96)):
+        meet, t3 = plan.recourse_s[2 * k], plan.recourse_s[2 * k + 1]
+        pos = LinePath().position(end[k])
+        d2, d3 = np.hypot(*(pos - x1)), np.hypot(*(np.asarray(u.landing_m) - pos))
+        assert meet - t1 >= 1.0 - TOL and meet + t3 <= 200.0 + TOL
+        assert d2 <= u.max_speed_mps * (meet - t1) * (1 + 1e-5)
+        assert d3 <= u.max_speed_mps * t3 * (1 + 1e-5)
+        e = (
+            plan.energies_J[0]
+            + d2**2 / (2 * (meet - t1))
+            + (meet - t1)
+            + 0.5 * (d3**2 / (2 * t3) + t3)
+        )
+        assert e <= inputs.energy_available_J * (1 + 1e-5)

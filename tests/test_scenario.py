@@ -364,3 +364,22 @@ def test_time_step_longer_than_the_dwell_time_is_refused():
         ScenarioError, match="time_step_s = 2 is longer than \\[planner\\] dwell_time_s"
     ):
         load_scenario(ROOT / "scenarios" / "paper_low_risk.toml", {"mission.time_step_s": 2.0})
+
+
+def test_profiles_of_shipped_scenarios_go_to_the_user_cache(tmp_path, monkeypatch):
+    """Nothing is written beside a shipped file: a shipped scenario's relative profile path
+    (and the default output of `rdv-sumo history`) is in the user cache."""
+    from rdv_sumo.mission.profiles import default_output_path, history_file
+    from rdv_sumo.shipped import shipped_scenarios
+
+    monkeypatch.setenv("RDV_SUMO_CACHE", str(tmp_path / "cache"))
+    shipped = load_scenario(shipped_scenarios()["berlin_adlershof_history"])
+    assert history_file(shipped) == tmp_path / "cache" / "profiles" / "berlin_adlershof.parquet"
+    assert default_output_path(shipped) == history_file(shipped)
+    plain = load_scenario(shipped_scenarios()["berlin_adlershof"])
+    assert default_output_path(plain).parent == tmp_path / "cache" / "profiles"
+    # a user's own scenario keeps its profile beside it
+    own = tmp_path / "mine" / "city.toml"
+    own.parent.mkdir()
+    own.write_text(shipped_scenarios()["berlin_adlershof_history"].read_text())
+    assert history_file(load_scenario(own)) == (tmp_path / "profiles" / "berlin_adlershof.parquet")

@@ -31,8 +31,11 @@ from rdv_sumo.core.uas import UASConfig
 
 N_SEG = 4  # PNR, rendezvous, landing, abort
 
-# z = [v₁ v₂ v₃ v₄ (2 each, m/s), t₁ t₂ t₃ t₄ (s)]
+# z = [v₁ v₂ v₃ v₄ (2 each, m/s), t₁ t₂ t₃ t₄ (s)]; the robust variant with the flyable worst
+# case adds its recourse, [T_lo, t3_lo, T_hi, t3_hi] (s): when it would meet a car at each end
+# of the bound (from now) and how long it would then take to land.
 DECISION = Layout((("v", 2 * N_SEG), ("t", N_SEG)))
+ROBUST_DECISION = Layout((("v", 2 * N_SEG), ("t", N_SEG), ("recourse", 4)))
 # evaluate(z, p): the waypoints x₁..x₄ (m), E₁..E₄ (J), θ_R (m), Var (m²), the objective
 OUTPUTS = Layout(
     (("waypoints", 2 * N_SEG), ("energies", N_SEG), ("theta_r", 1), ("var", 1), ("objective", 1))
@@ -75,6 +78,7 @@ class Problem:
     nlp: dict
     params: Layout
     rows: Layout
+    decision: Layout
     lbg: np.ndarray
     ubg: np.ndarray
     evaluate: ca.Function
@@ -95,14 +99,21 @@ def build_problem(
     dim: int,
     confidence_z: float = 1.96,
     spread: ProcessSpread | None = None,
+    worst_case: str = "flyable",
+    dwell_time_s: float = 1.0,
 ) -> Problem:
     """The one place the OCP is written down.
 
-    `robust` adds rows that make legs 2 and 3 fit the energy and the speed limit for a
-    rendezvous at either end of the confidence bound, θ_R ± z·√Var, not just at the mean.
+    `robust` adds, for each end of the confidence bound, rows that keep a rendezvous there
+    within the energy and the speed limit: with `worst_case` "flyable" a recourse flight from
+    the PNR that meets a car driving along that end, θ(T) = E[θ_d(T)] ± z·sd(T), at a time T of
+    its own and then lands within t_max (the risk check's `meeting_energy_J`, as constraints);
+    with "same_times" legs 2 and 3 to the bound's ends at T_R in the plan's own t₂ and t₃.
     """
-    z = ca.SX.sym("z", DECISION.size)
-    vz, tz = z[DECISION["v"]], z[DECISION["t"]]
+    flyable = robust and worst_case == "flyable"
+    decision = ROBUST_DECISION if flyable else DECISION
+    z = ca.SX.sym("z", decision.size)
+    vz, tz = z[decision["v"]], z[decision["t"]]
     v = [vz[2 * i : 2 * i + 2] for i in range(N_SEG)]
     t = [tz[i] for i in range(N_SEG)]
     spread = spread or ProcessSpread()
@@ -142,7 +153,41 @@ def build_problem(
         ("abort_time", t[0] + t[3], [-np.inf], [horizon_s]),
         ("abort_energy", energies[0] + energies[3] - e_avail, [-np.inf], [0.0]),
     ]
-    if robust:
+
+    def predicted(horizon: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """E and Var of θ_d at `horizon` from now, as for T_R."""
+        psi_h = psi.cumulative_ca(q["car_t0"] + horizon) - q["psi0"]
+        var_h = (
+            q["var_scale"] * ca.dot(psi_h, ca.mtimes(ca.reshape(q["sigma"], dim, dim), psi_h))
+            + q["var0"]
+            + spread.var_ca(horizon)
+        )
+        return q["theta0"] + ca.dot(q["mu"], psi_h), var_h
+
+    if flyable:
+        rz = z[decision["recourse"]]
+        g_robust, lo_r, hi_r = [], [], []
+        for k, sign in enumerate((-1.0, 1.0)):
+            meet, t3 = rz[2 * k], rz[2 * k + 1]
+            mean_m, var_m = predicted(meet)
+            end = path.position_ca(mean_m + sign * confidence_z * ca.sqrt(var_m + 1e-9))
+            end = end + q["rdv_offset"]
+            tau2 = meet - t[0]
+            d2 = ca.sumsqr(end - x1)
+            d3 = ca.sumsqr(q["s_land"] - end)
+            e2 = straight_leg_energy_from_sq_J(d2, tau2, masses[1], alpha)
+            e3 = straight_leg_energy_from_sq_J(d3, t3, masses[2], alpha)
+            g_robust += [
+                tau2,
+                meet + t3,
+                energies[0] + e2 + e3 - e_avail,
+                d2 - vmax2 * tau2**2,
+                d3 - vmax2 * t3**2,
+            ]
+            lo_r += [dwell_time_s, -np.inf, -np.inf, -np.inf, -np.inf]
+            hi_r += [np.inf, horizon_s, 0.0, 0.0, 0.0]
+        rows.append(("robust", ca.vertcat(*g_robust), np.array(lo_r), np.array(hi_r)))
+    elif robust:
         sd = ca.sqrt(var + 1e-9)  # the offset keeps the derivative finite at zero variance
         g_robust = []
         for sign in (-1.0, 1.0):
@@ -173,7 +218,9 @@ def build_problem(
         "objective": f,
     }
     evaluate = ca.Function("evaluate", [z, p], [ca.vertcat(*(outputs[n] for n in OUTPUTS.names))])
-    return Problem({"x": z, "p": p, "f": f, "g": g}, params, row_layout, lbg, ubg, evaluate)
+    return Problem(
+        {"x": z, "p": p, "f": f, "g": g}, params, row_layout, decision, lbg, ubg, evaluate
+    )
 
 
 def make_solver(problem: Problem, solver: str, max_iterations: int = 100) -> ca.Function:

@@ -18,7 +18,6 @@ import casadi as ca
 import numpy as np
 
 from rdv_sumo.core.ocp import (
-    DECISION,
     N_SEG,
     OUTPUTS,
     Feasibility,
@@ -111,6 +110,10 @@ class Plan:
     committed: bool = False
     rendezvous_offset_m: np.ndarray = field(default_factory=lambda: np.zeros(2))  # off p(θ_R)
     failure: str = ""  # for a plan that is not ok: "infeasible" or "solver"
+    decision_z: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the OCP's z
+    # the robust variant's recourse [T_lo, t3_lo, T_hi, t3_hi] (s): meeting times at the
+    # bound's ends (from now) and landing legs after them; empty for the other variants
+    recourse_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def decision_time_s(self) -> float:
@@ -138,7 +141,10 @@ class RendezvousPlanner:
         basis_dim: int,
         confidence_z: float = 1.96,
         spread: ProcessSpread | None = None,
+        worst_case: str = "flyable",
     ) -> None:
+        """`spread` (σ²_proc) and the noise scale of the inputs make the calibrated model;
+        `worst_case` is the risk check's reading, which the robust variant's rows follow."""
         self.config = config
         self.uas = uas
         self.path = path
@@ -146,6 +152,7 @@ class RendezvousPlanner:
         self.dim = basis_dim
         self.confidence_z = confidence_z
         self.spread = spread or ProcessSpread()
+        self.worst_case = worst_case
         self._variance_weight = config.variance_weight if config.variant.variance_cost else 0.0
         self.problem = self.build()
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
@@ -179,6 +186,8 @@ class RendezvousPlanner:
             self.dim,
             self.confidence_z,
             self.spread,
+            self.worst_case,
+            c.dwell_time_s,
         )
 
     # -- parameters -------------------------------------------------------------------------
@@ -222,14 +231,22 @@ class RendezvousPlanner:
         """(lbx, ubx, lbg, ubg, lo, hi): lo/hi are the stacked bounds widened by the
         feasibility tolerance, so checking a solution is two vector comparisons."""
         c, vmax = self.config, self.uas.max_speed_mps
-        lbx = DECISION.pack(v=np.full(2 * N_SEG, -vmax), t=np.full(N_SEG, c.dwell_time_s))
-        ubx = DECISION.pack(v=np.full(2 * N_SEG, vmax), t=np.full(N_SEG, c.horizon_s))
+        dec = self.problem.decision
+        extra = {"recourse": np.full(4, c.dwell_time_s)} if "recourse" in dec.names else {}
+        lbx = dec.pack(v=np.full(2 * N_SEG, -vmax), t=np.full(N_SEG, c.dwell_time_s), **extra)
+        extra = {"recourse": np.full(4, c.horizon_s)} if "recourse" in dec.names else {}
+        ubx = dec.pack(v=np.full(2 * N_SEG, vmax), t=np.full(N_SEG, c.horizon_s), **extra)
         lbg, ubg = self.problem.lbg.copy(), self.problem.ubg.copy()
         if committed:
-            pinned = [DECISION.index("v", 0), DECISION.index("v", 1), DECISION.index("t", 0)]
+            pinned = [dec.index("v", 0), dec.index("v", 1), dec.index("t", 0)]
             lbx[pinned] = 0.0
             ubx[pinned] = 0.0
             ubg[self.problem.abort_rows] = np.inf
+            if "robust" in self.problem.rows.names:
+                # The robust guarantee is the decision's; after proceeding the UAS flies to the
+                # car it sees, like the others (a lost rendezvous becomes a committed miss).
+                lbg[self.problem.rows["robust"]] = -np.inf
+                ubg[self.problem.rows["robust"]] = np.inf
         lo, hi = np.concatenate([lbx, lbg]), np.concatenate([ubx, ubg])
         return lbx, ubx, lbg, ubg, lo - _slack(lo), hi + _slack(hi)
 
@@ -261,7 +278,14 @@ class RendezvousPlanner:
         v2 = (x_r - x1) / t2
         v3 = (np.asarray(u.landing_m) - x_r) / t3
         v4 = (np.asarray(u.abort_m) - x1) / t4
-        return DECISION.pack(v=np.concatenate([v1, v2, v3, v4]), t=[t1, t2, t3, t4])
+        extra = (
+            {"recourse": [t1 + t2, t3, t1 + t2, t3]}
+            if "recourse" in self.problem.decision.names
+            else {}
+        )
+        return self.problem.decision.pack(
+            v=np.concatenate([v1, v2, v3, v4]), t=[t1, t2, t3, t4], **extra
+        )
 
     # -- solve ------------------------------------------------------------------------------
     def solve(self, inputs: PlanInputs, committed: bool = False, warm: bool = True) -> Plan:
@@ -351,11 +375,7 @@ class RendezvousPlanner:
             )
         else:
             failure, status = "solver", f"solver failure: a feasible point exists ({last})"
-        plan_z = (
-            DECISION.pack(v=plan.velocities_mps.ravel(), t=plan.durations_s)
-            if plan is not None
-            else self.initial_guess(inputs, committed)
-        )
+        plan_z = plan.decision_z if plan is not None else self.initial_guess(inputs, committed)
         failed = plan_from_solution(
             self.problem,
             plan_z,
@@ -378,8 +398,13 @@ class RendezvousPlanner:
         shift): the segment being flown is that much shorter, the rest is unchanged."""
         assert self._warm is not None
         z = self._warm[0].copy()
-        k = DECISION.index("t", 1 if committed else 0)  # t₂ after the commit, t₁ before
+        dec = self.problem.decision
+        k = dec.index("t", 1 if committed else 0)  # t₂ after the commit, t₁ before
         z[k] = max(z[k] - elapsed_s, self.config.dwell_time_s)
+        if "recourse" in dec.names:  # the meeting times count from now too
+            for i in (0, 2):
+                j = dec.index("recourse", i)
+                z[j] = max(z[j] - elapsed_s, self.config.dwell_time_s)
         return z
 
     def _plan_from(
@@ -438,7 +463,7 @@ def plan_from_solution(
     """A Plan from decision variables z and parameters p."""
     # One stacked output: a single DM → numpy conversion is most of the cost of this call.
     out = OUTPUTS.unpack(problem.evaluate(z, p).full().ravel())
-    zs = DECISION.unpack(z)
+    zs = problem.decision.unpack(z)
     arrays = [
         np.array(p[problem.params["x0"]]),
         out["waypoints"].reshape(N_SEG, 2),
@@ -459,4 +484,7 @@ def plan_from_solution(
         iterations,
         committed,
         np.array(p[problem.params["rdv_offset"]]),
+        "",
+        np.array(z, dtype=float),
+        np.array(zs["recourse"]) if "recourse" in zs else np.zeros(0),
     )

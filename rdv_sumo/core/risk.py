@@ -205,7 +205,40 @@ def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> Wo
         )
         for w in (0, 1, 2)
     ]
+    if plan.recourse_s.size == 4:  # the robust plan's own recourse: exact where the grid is not
+        for k, which in ((1, 1), (2, 2)):
+            meet, t3 = float(plan.recourse_s[2 * k - 2]), float(plan.recourse_s[2 * k - 1])
+            theta = trajectories(np.array([meet]))[which][0]
+            costs[k] = min(
+                costs[k],
+                _legs_J(x1, t1, meet, t3, theta, plan.rendezvous_offset_m, ctx.path, ctx.uas),
+            )
     return WorstCase(costs[0], costs[1], costs[2], e1)
+
+
+def _legs_J(
+    x1_m: np.ndarray,
+    t1_s: float,
+    meet_s: float,
+    t3_s: float,
+    theta_m: float,
+    offset_m: np.ndarray,
+    path: Path,
+    uas: UASConfig,
+) -> float:
+    """Legs 2 + 3 (J) of one given meeting: PNR → p(θ) + offset at `meet_s`, then to S_L in
+    `t3_s`; inf when a leg would need more than v_max."""
+    m, alpha, vmax = uas.segment_masses_kg, uas.hover_coeff_W_per_kg, uas.max_speed_mps
+    pos = path.position(theta_m) + offset_m
+    tau2 = meet_s - t1_s
+    d2 = float(np.linalg.norm(pos - x1_m))
+    d3 = float(np.linalg.norm(np.asarray(uas.landing_m, dtype=float) - pos))
+    if tau2 <= 0 or t3_s <= 0 or d2 > vmax * tau2 * (1 + 1e-6) or d3 > vmax * t3_s * (1 + 1e-6):
+        return float("inf")
+    return float(
+        straight_leg_energy_from_sq_J(d2**2, tau2, m[1], alpha)
+        + straight_leg_energy_from_sq_J(d3**2, t3_s, m[2], alpha)
+    )
 
 
 def downside_potential(wc: WorstCase, ctx: RiskInputs, config: RiskConfig) -> float:
@@ -275,6 +308,15 @@ def decide(
             rho,
             worst,
             "nominal plan fits" if fits else "nominal plan exceeds the energy left",
+        )
+    if rule == "worst_case" and plan.recourse_s.size == 4:
+        # The robust plan certifies its worst case itself: its rows keep a flight that meets
+        # each end of the bound within the energy (on the OCP's own road geometry).
+        return Decision(
+            "proceed",
+            rho,
+            worst,
+            "the plan's recourse meets both ends of the bound within the energy",
         )
     if not np.isfinite(worst):
         return Decision("abort", rho, worst, "no flight can meet the car at an end of the bound")

@@ -106,6 +106,7 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
         basis.dim,
         scenario.risk.confidence_z,
         spread_for_mission(scenario, world),
+        scenario.risk.worst_case,
     )
     noise = (
         NoiseScale.prior(scenario.measurement.speed_noise_std_mps, reg.noise_prior_samples)
