@@ -18,6 +18,7 @@ from typing import Any, Literal
 import numpy as np
 
 from rdv_sumo.core.energy import (
+    economical_speed_mps,
     fastest_speed_within_mps,
     least_leg_energy_J,
     segment_energy_J,
@@ -221,7 +222,11 @@ class Mission:
             self.uas_config.max_speed_mps,
         )
         if planned_speed_mps is not None and planned_speed_mps > 0.0:
-            speed = min(speed, planned_speed_mps)
+            # never slower than the most economical speed: slower costs more per metre
+            econ = economical_speed_mps(
+                self.uas_config.hover_coeff_W_per_kg, self.uas_config.max_speed_mps
+            )
+            speed = max(min(speed, planned_speed_mps), econ)
         self.uas.fly_towards(target_m, speed, duration_s)
         return float(np.hypot(*(target_m - self.uas.position_m))) <= self.config.landing_tolerance_m
 
@@ -401,7 +406,9 @@ class Mission:
         ):
             # No new plan and the last one's rendezvous time has passed without a capture.
             st.phase, st.reason, st.legs = "aborting", f"rendezvous lost: {plan.status}", []
-        elif not self._home_after_step_fits(self._commit_velocity(t, st), t):
+            return plan
+        # Every step, whatever the plan says: the flight home must still fit after it.
+        if not self._home_after_step_fits(self._commit_velocity(t, st), t):
             # A committed miss: one more step towards the car and the flight home would no
             # longer fit the battery (reserve included); give up while it still does.
             st.phase, st.legs = "aborting", []
