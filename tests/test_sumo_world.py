@@ -481,3 +481,22 @@ def test_bad_seed_and_time_step_are_clear_errors() -> None:
         SumoWorld(SumoWorldConfig(), seed=0, time_step_s=0.0005, measurement=NOISE)
     with pytest.raises(WorldError, match="tau"):
         SumoWorld(SumoWorldConfig(), seed=0, time_step_s=2.0, measurement=NOISE)
+
+
+@pytest.mark.sumo
+def test_the_car_departs_at_a_seeded_time_within_the_jitter() -> None:
+    """depart_jitter_s: the car meets the lights at any phase, the same one for the same seed."""
+    target = dataclasses.replace(GRID_ROUTE, depart_jitter_s=60.0)
+    departs = {}
+    for seed in (1, 2, 3, 1):
+        world = SumoWorld(grid_config(target=target), seed=seed, time_step_s=0.5, measurement=NOISE)
+        try:
+            world.reset()
+            departs.setdefault(seed, []).append(world.summary().target_depart_time_s)
+        finally:
+            world.close()
+    assert departs[1][0] == departs[1][1]  # deterministic by seed
+    first = [d[0] for d in departs.values()]
+    assert len(set(first)) == 3  # and different across seeds
+    assert all(60.0 <= d < 60.0 + 60.0 + 5.0 for d in first)
+    assert all((d / 0.5) == int(d / 0.5) for d in first)  # on the step grid

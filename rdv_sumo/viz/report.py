@@ -165,11 +165,12 @@ def operating_curve_figure(data: pd.DataFrame) -> Any:
                     lw=1.2,
                     label=series,
                 )
-            ax.set_ylabel(f"{label} (share of missions)" if j == 0 else "")
+            ax.set_ylabel(label if j == 0 else "")
             if i == 0:
                 ax.set_title(str(panel))
             if i == len(rows) - 1:
                 ax.set_xlabel("initial energy (J)")
             ax.set_ylim(bottom=0.0)
+    fig.supylabel("share of the missions run", fontsize=style.FONT_SIZE)
     _legend(fig, list(axes.ravel()))
     return fig

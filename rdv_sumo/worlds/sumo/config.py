@@ -205,6 +205,10 @@ class TargetConfig:
     max_depart_wait_s: float = 120.0
     """How long the car may wait for space on its first edge before the world gives up, s."""
 
+    depart_jitter_s: float = 0.0
+    """The car departs at warmup_s + a seeded uniform offset in [0, depart_jitter_s), on the
+    step grid, s: missions then meet the traffic lights at every phase, as real cars do."""
+
     def __post_init__(self) -> None:
         _as_tuples(self)
         t = "sumo.target"
@@ -245,6 +249,7 @@ class TargetConfig:
             _check_range(t, "tau_s", self.tau_s, 0.0, 5.0, low_open=True)
         _check_range(t, "depart_speed_mps", self.depart_speed_mps, 0.0, 70.0)
         _check_range(t, "max_depart_wait_s", self.max_depart_wait_s, 0.0, 86400.0, low_open=True)
+        _check_range(t, "depart_jitter_s", self.depart_jitter_s, 0.0, 3600.0)
 
     @property
     def has_origin(self) -> bool:

@@ -78,7 +78,7 @@ _SUBSCRIPTION = (
     tc.VAR_POSITION,
 )
 # Independent random streams derived from the one mission seed.
-_STREAM_DRIVERS, _STREAM_ROUTE, _STREAM_NOISE, _STREAM_XY_NOISE = 1, 2, 3, 4
+_STREAM_DRIVERS, _STREAM_ROUTE, _STREAM_NOISE, _STREAM_XY_NOISE, _STREAM_DEPART = 1, 2, 3, 4, 5
 
 _running: weakref.ref[SumoWorld] | None = None  # libsumo holds one simulation per process
 
@@ -195,6 +195,12 @@ class SumoWorld:
         """Start SUMO, warm up the background traffic, insert the car, return its first step."""
         self.start()
         try:
+            jitter = self.config.target.depart_jitter_s
+            if jitter > 0:  # a departure at any phase of the lights, on the step grid
+                offset = np.random.default_rng([self.seed, _STREAM_DEPART]).uniform(0.0, jitter)
+                steps = int(offset // self._dt)
+                if steps:
+                    self._sim.simulationStep(self.config.warmup_s + steps * self._dt)
             self._insert_target()
             self._tracker = RouteTracker(self.geometry)
             self._noise_rng = np.random.default_rng([self.seed, _STREAM_NOISE])
