@@ -13,6 +13,7 @@ from rdv_sumo.core.regression import (
     Posterior,
     make_psi,
 )
+from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.core.uas import UASConfig
 
 PROFILE = LinearDecayProfile(10.0, 200.0)  # the paper's θ̇_h(t) = 10(1 − t/200)
@@ -20,9 +21,14 @@ BASIS = PolynomialBasis(1)
 
 
 def paper_planner(
-    config: PlannerConfig | None = None, uas: UASConfig | None = None, z: float = 1.96
+    config: PlannerConfig | None = None,
+    uas: UASConfig | None = None,
+    z: float = 1.96,
+    spread: ProcessSpread | None = None,
+    worst_case: str = "flyable",
 ) -> RendezvousPlanner:
-    """The planner of the paper's scenario on the straight road."""
+    """The planner of the paper's scenario on the straight road (a process spread makes the
+    calibrated model; `worst_case` is what the robust variant's rows follow)."""
     return RendezvousPlanner(
         config or PlannerConfig(),
         uas or UASConfig(),
@@ -30,6 +36,8 @@ def paper_planner(
         make_psi(BASIS, PROFILE, horizon_s=1000.0),
         BASIS.dim,
         z,
+        spread,
+        worst_case,
     )
 
 

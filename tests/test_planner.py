@@ -381,23 +381,10 @@ def test_the_robust_plan_keeps_a_flyable_meeting_at_both_ends_of_the_bound():
     """Robust with the flyable worst case: its recourse meets a car driving along each end of
     the bound, θ(T) = E ± z·sd, within v_max and the energy, checked here in numpy."""
     from rdv_sumo.core.path import LinePath
-    from rdv_sumo.core.regression import make_psi
     from rdv_sumo.core.spread import ProcessSpread
-    from rdv_sumo.core.uas import UASConfig
-
-    from conftest import BASIS, PROFILE
 
     spread = ProcessSpread(4.0, 10.0)
-    planner = RendezvousPlanner(
-        PlannerConfig(kind="robust"),
-        UASConfig(),
-        LinePath(),
-        make_psi(BASIS, PROFILE, 1000.0),
-        BASIS.dim,
-        1.96,
-        spread,
-        "flyable",
-    )
+    planner = make_planner(PlannerConfig(kind="robust"), spread=spread, worst_case="flyable")
     blr, _ = warm_regression(0)
     # the UAS waits ahead of the car on the road p(θ) = (θ, θ): both ends come towards it
     inputs = PlanInputs((250.0, 260.0), 7900.0, 0.0, 0.0, blr.posterior)

@@ -6,11 +6,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from rdv_sumo.core.path import LinePath
-from rdv_sumo.core.planner import PlanInputs, PlannerConfig, RendezvousPlanner
+from rdv_sumo.core.planner import PlanInputs
 from rdv_sumo.core.regression import BayesianLinearRegression, PolynomialBasis, Posterior, make_psi
 from rdv_sumo.core.spread import NoiseScale, ProcessSpread, innovation
-from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.history.spread_fit import (
     Replay,
     fit_process_spread,
@@ -18,7 +16,7 @@ from rdv_sumo.history.spread_fit import (
     required_extra_variance,
 )
 
-from conftest import BASIS, PROFILE, paper_regression
+from conftest import BASIS, PROFILE, paper_planner, paper_regression
 
 
 def test_the_spread_is_the_integrated_ou_variance():
@@ -66,15 +64,7 @@ def test_the_noise_scale_learns_the_noise_of_the_data():
 def test_the_planner_writes_the_calibrated_variance_in_closed_form():
     """The OCP's Var[θ_d(T_R)] equals the numpy prediction at the plan's own T_R."""
     spread = ProcessSpread(20.0, 12.0)
-    planner = RendezvousPlanner(
-        PlannerConfig(),
-        UASConfig(),
-        LinePath(),
-        make_psi(BASIS, PROFILE, 1000.0),
-        BASIS.dim,
-        1.96,
-        spread,
-    )
+    planner = paper_planner(spread=spread)
     blr, _ = paper_regression(0)
     inputs = PlanInputs(
         (500.0, 0.0), 7900.0, 0.0, 0.0, blr.posterior, theta0_var_m2=4.0, parameter_var_scale=2.5
