@@ -1,8 +1,12 @@
 """Algorithm 1 of the paper and the flight to the end.
 
     while t₁ > ε:  regress → plan → fly v₁ for one step → step the world → measure
+                   (and decide early when one more step would leave the worst case unfit:
+                   the look-ahead trigger)
     decide once:   proceed iff ρ ≤ E_risk^max and the worst case fits the energy left
-    then:          proceed → re-plan the rendezvous each step until captured, drop, land at S_L
+    then:          proceed → re-plan the rendezvous each step until captured, drop, land at S_L;
+                             give up (a committed miss) before a step would leave too little
+                             energy to fly home
                    abort   → fly the last plan's abort path (PNR, then S_A)
 
 The mission sees the car only through the `World` protocol and never asks which world runs.
@@ -324,7 +328,8 @@ class Mission:
 
     # -- the phases: each reads the observation, updates the state, returns what it planned ----
     def _deciding(self, obs: Observation, t: float, st: _State) -> tuple[Plan | None, float]:
-        """Algorithm 1's loop body: plan, check persistent safety, decide once t₁ ≤ ε."""
+        """Algorithm 1's loop body: plan, assess the worst case, decide once t₁ ≤ ε (or the
+        look-ahead fires)."""
         if not obs.car_active:
             legs = self._abort_legs(st.last_plan, st.flown_since_plan) if st.last_plan else []
             st.abort(t, f"car left the route ({obs.event}) before the decision", legs)
