@@ -25,10 +25,11 @@ def paper_planner(
     uas: UASConfig | None = None,
     z: float = 1.96,
     spread: ProcessSpread | None = None,
-    worst_case: str = "flyable",
+    worst_case: str = "same_times",
 ) -> RendezvousPlanner:
     """The planner of the paper's scenario on the straight road (a process spread makes the
-    calibrated model; `worst_case` is what the robust variant's rows follow)."""
+    calibrated model; `worst_case` is what the robust and risk-aware rows follow: the paper's
+    reading by default, as in its scenarios)."""
     return RendezvousPlanner(
         config or PlannerConfig(),
         uas or UASConfig(),

@@ -407,3 +407,42 @@ def test_the_robust_plan_keeps_a_flyable_meeting_at_both_ends_of_the_bound():
             + 0.5 * (d3**2 / (2 * t3) + t3)
         )
         assert e <= inputs.energy_available_J * (1 + 1e-5)
+
+
+def test_the_risk_aware_plan_arrives_before_the_fast_end_and_waits():
+    """Risk-aware with the flyable worst case: leg 2 ends t_w before the mean car arrives, the
+    UAS hovering at the point (E₂ has the hover), and it gets there before a car at the
+    bound's fast end would pass; after the commit that row is the decision's, and is dropped."""
+    from rdv_sumo.core.spread import ProcessSpread
+
+    spread = ProcessSpread(4.0, 10.0)
+    planner = make_planner(PlannerConfig(kind="risk_aware"), spread=spread, worst_case="flyable")
+    assert planner.problem.decision.names == ("v", "t", "wait", "slack")
+    blr, _ = warm_regression(0)
+    inputs = PlanInputs((250.0, 260.0), 7900.0, 0.0, 0.0, blr.posterior)
+    plan = planner.solve(inputs)
+    assert plan.ok, plan.status
+    slack = planner.problem.decision.unpack(plan.decision_z)["slack"][0]
+    assert slack == pytest.approx(0.0, abs=1e-6)
+    t, u = plan.durations_s, planner.uas
+    assert plan.wait_s > 1.0  # it does wait: the bound's fast end is ahead of the mean
+    assert plan.rendezvous_time_s == pytest.approx(t[0] + t[1] + plan.wait_s)
+    assert plan.meeting_leg_s == pytest.approx(t[1] + plan.wait_s)
+    pred = planner.prediction(inputs)
+    mean, var = pred.mean_var(np.array([plan.rendezvous_time_s]))
+    assert plan.rendezvous_theta_m == pytest.approx(mean[0], rel=1e-9)
+    assert plan.rendezvous_var_m2 == pytest.approx(var[0], rel=1e-9)
+    # the fast end at the arrival has not passed the point
+    _, hi = pred.bound_m(np.array([t[0] + t[1]]), 1.96)
+    assert hi[0] <= plan.rendezvous_theta_m + 1e-4
+    # E₂: leg 2's flight, then the hover at the loaded mass
+    m2 = u.segment_masses_kg[1]
+    v2 = plan.velocities_mps[1]
+    assert plan.energies_J[1] == pytest.approx(
+        energy(v2, t[1], m2) + energy(np.zeros(2), plan.wait_s, m2), rel=1e-9
+    )
+    assert t[0] + t[1] + plan.wait_s + t[2] <= 200.0 + TOL
+    assert plan.mission_energy_J <= inputs.energy_available_J * (1 + 1e-6)
+    ahead = planner.problem.rows["ahead"]
+    assert np.all(np.isinf(planner.bounds(True)[3][ahead]))
+    assert np.all(planner.bounds(False)[3][ahead] == 0.0)

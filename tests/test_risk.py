@@ -246,9 +246,41 @@ def test_the_flyable_worst_case_bounds_the_nominal_one(solved):
 
 def test_no_flyable_end_means_abort(solved):
     plan, inputs = solved
-    d = decide(_ctx(plan, inputs), RiskConfig(max_risk_J=1e9), 7800.0)
-    # the paper's plans meet the car at v_max: its faster end runs away from every PNR
+    # a UAS 10 km behind the car: no end of the bound can be met before t_max
+    behind = dataclasses.replace(plan, start_m=np.array([-1e4, 0.0]))
+    d = decide(_ctx(behind, inputs), RiskConfig(max_risk_J=1e9), 7800.0)
     assert d.action == "abort" and "no flight can meet" in d.reason
+
+
+def test_the_flyable_worst_case_leaves_from_where_the_uas_decides(solved):
+    """Proceeding flies from here, now (the commit pins t₁ = 0): the worst case is no dearer
+    than flying leg 1 and then the cheapest meeting from the PNR, and it costs no E₁."""
+    plan, inputs = solved
+    ctx = _ctx(plan, inputs)
+    wc = worst_case(ctx, Z, "flyable")
+    assert wc.leg1_J == 0.0 and wc.mission_J == wc.worse_J
+    pred = ctx.prediction
+    for which, end_J in ((-1.0, wc.low_J), (0.0, wc.nominal_J), (1.0, wc.high_J)):
+
+        def theta_at(T, which=which):
+            mean, var = pred.mean_var(np.asarray(T))
+            return mean + which * Z * np.sqrt(var)
+
+        via_pnr = plan.energies_J[0] + meeting_energy_J(
+            plan.waypoints_m[0],
+            plan.decision_time_s,
+            theta_at,
+            plan.rendezvous_offset_m,
+            ROAD,
+            UAS_CFG,
+            200.0,
+            1.0,
+        )
+        from_here = meeting_energy_J(
+            plan.start_m, 0.0, theta_at, plan.rendezvous_offset_m, ROAD, UAS_CFG, 200.0, 1.0
+        )
+        assert end_J == pytest.approx(from_here, rel=1e-12)
+        assert end_J <= via_pnr + 1e-6
 
 
 @pytest.mark.parametrize(

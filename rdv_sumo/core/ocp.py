@@ -36,6 +36,12 @@ N_SEG = 4  # PNR, rendezvous, landing, abort
 # of the bound (from now) and how long it would then take to land.
 DECISION = Layout((("v", 2 * N_SEG), ("t", N_SEG)))
 ROBUST_DECISION = Layout((("v", 2 * N_SEG), ("t", N_SEG), ("recourse", 4)))
+# The risk-aware variant with the flyable worst case arrives early and waits: t_w (s) hovering
+# at the rendezvous point before the mean car arrives, and a slack (m, ≥ 0) on its row.
+EARLY_DECISION = Layout((("v", 2 * N_SEG), ("t", N_SEG), ("wait", 1), ("slack", 1)))
+# Cost per metre of slack on the arrive-early row: an early-enough arrival comes before a later
+# decision (w_t₁ = 1/s) by this much.
+SLACK_WEIGHT = 1000.0
 # evaluate(z, p): the waypoints x₁..x₄ (m), E₁..E₄ (J), θ_R (m), Var (m²), the objective
 OUTPUTS = Layout(
     (("waypoints", 2 * N_SEG), ("energies", N_SEG), ("theta_r", 1), ("var", 1), ("objective", 1))
@@ -101,6 +107,7 @@ def build_problem(
     spread: ProcessSpread | None = None,
     worst_case: str = "flyable",
     dwell_time_s: float = 1.0,
+    arrive_early: bool = False,
 ) -> Problem:
     """The one place the OCP is written down.
 
@@ -109,9 +116,16 @@ def build_problem(
     the PNR that meets a car driving along that end, θ(T) = E[θ_d(T)] ± z·sd(T), at a time T of
     its own and then lands within t_max (the risk check's `meeting_energy_J`, as constraints);
     with "same_times" legs 2 and 3 to the bound's ends at T_R in the plan's own t₂ and t₃.
+
+    `arrive_early` (the risk-aware variant, with the flyable worst case) lets leg 2 end t_w
+    before the mean car arrives, the UAS hovering at the point meanwhile (T_R = t₁ + t₂ + t_w,
+    E₂ includes the hover), and asks, softly, that a car at the bound's fast end not have
+    passed the point when the UAS gets there: waiting costs little, catching up may be
+    impossible for a UAS hardly faster than the car.
     """
     flyable = robust and worst_case == "flyable"
-    decision = ROBUST_DECISION if flyable else DECISION
+    early = arrive_early and worst_case == "flyable" and not robust
+    decision = ROBUST_DECISION if flyable else (EARLY_DECISION if early else DECISION)
     z = ca.SX.sym("z", decision.size)
     vz, tz = z[decision["v"]], z[decision["t"]]
     v = [vz[2 * i : 2 * i + 2] for i in range(N_SEG)]
@@ -120,7 +134,8 @@ def build_problem(
     params = param_layout(dim)
     p, q = params.symbols()
 
-    t_r = t[0] + t[1]
+    t_w = z[decision["wait"]][0] if early else 0.0
+    t_r = t[0] + t[1] + t_w
     psi_r = psi.cumulative_ca(q["car_t0"] + t_r) - q["psi0"]
     theta_r = q["theta0"] + ca.dot(q["mu"], psi_r)
     # Var[θ_d(T_R)] = c·ψᵀΣψ + Var θ₀ + σ²_proc(T_R): the prediction of `core.prediction`.
@@ -139,6 +154,8 @@ def build_problem(
     masses = uas.segment_masses_kg
     alpha = uas.hover_coeff_W_per_kg
     energies = [segment_energy_J(ca.dot(v[i], v[i]), t[i], masses[i], alpha) for i in range(N_SEG)]
+    if early:
+        energies[1] = energies[1] + segment_energy_J(0.0, t_w, masses[1], alpha)
     e_avail = q["e_avail"]
     vmax2 = uas.max_speed_mps**2
 
@@ -148,7 +165,7 @@ def build_problem(
         ("landing", x3 - q["s_land"], np.zeros(2), np.zeros(2)),
         ("abort_site", x4 - q["s_abort"], np.zeros(2), np.zeros(2)),
         ("speed", ca.vertcat(*[ca.dot(vi, vi) for vi in v]), np.zeros(4), np.full(4, vmax2)),
-        ("mission_time", t[0] + t[1] + t[2], [-np.inf], [horizon_s]),
+        ("mission_time", t_r + t[2], [-np.inf], [horizon_s]),
         ("mission_energy", energies[0] + energies[1] + energies[2] - e_avail, [-np.inf], [0.0]),
         ("abort_time", t[0] + t[3], [-np.inf], [horizon_s]),
         ("abort_energy", energies[0] + energies[3] - e_avail, [-np.inf], [0.0]),
@@ -164,6 +181,12 @@ def build_problem(
         )
         return q["theta0"] + ca.dot(q["mu"], psi_h), var_h
 
+    if early:
+        slack = z[decision["slack"]][0]
+        arrive = t[0] + t[1]
+        mean_a, var_a = predicted(arrive)
+        fast = mean_a + confidence_z * ca.sqrt(var_a + 1e-9)
+        rows.append(("ahead", fast - theta_r - slack, [-np.inf], [0.0]))
     if flyable:
         rz = z[decision["recourse"]]
         g_robust, lo_r, hi_r = [], [], []
@@ -209,7 +232,9 @@ def build_problem(
     # The text's cost with named weights: Var in m², times in s.  The abort leg carries no cost
     # in the text, so any feasible (v₄, t₄) would do and solvers return arbitrary ones; a tiny
     # weight on t₄ makes it unique: the fastest way home that the energy allows.
-    f = q["w_var"] * var + t[1] + t[2] - q["w_t1"] * t[0] + abort_time_weight * t[3]
+    f = q["w_var"] * var + t[1] + t_w + t[2] - q["w_t1"] * t[0] + abort_time_weight * t[3]
+    if early:
+        f = f + SLACK_WEIGHT * z[decision["slack"]][0]
     outputs = {
         "waypoints": ca.vertcat(x1, x2, x3, x4),
         "energies": ca.vertcat(*energies),

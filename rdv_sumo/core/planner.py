@@ -114,6 +114,9 @@ class Plan:
     # the robust variant's recourse [T_lo, t3_lo, T_hi, t3_hi] (s): meeting times at the
     # bound's ends (from now) and landing legs after them; empty for the other variants
     recourse_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    # t_w (s): hover at the rendezvous point after leg 2 until the mean car arrives (E₂ has
+    # it); 0 but for the risk-aware variant with the flyable worst case
+    wait_s: float = 0.0
 
     @property
     def decision_time_s(self) -> float:
@@ -121,8 +124,13 @@ class Plan:
 
     @property
     def rendezvous_time_s(self) -> float:
-        """T_R = t₁ + t₂, from now (s)."""
-        return float(self.durations_s[0] + self.durations_s[1])
+        """T_R = t₁ + t₂ + t_w, from now (s): leg 2, then the wait at the point."""
+        return float(self.durations_s[0] + self.durations_s[1] + self.wait_s)
+
+    @property
+    def meeting_leg_s(self) -> float:
+        """t₂ + t_w (s): from the PNR to the rendezvous, flying then hovering at the point."""
+        return float(self.durations_s[1] + self.wait_s)
 
     @property
     def mission_energy_J(self) -> float:
@@ -188,6 +196,7 @@ class RendezvousPlanner:
             self.spread,
             self.worst_case,
             c.dwell_time_s,
+            c.variant.arrive_early,
         )
 
     # -- parameters -------------------------------------------------------------------------
@@ -232,21 +241,32 @@ class RendezvousPlanner:
         feasibility tolerance, so checking a solution is two vector comparisons."""
         c, vmax = self.config, self.uas.max_speed_mps
         dec = self.problem.decision
-        extra = {"recourse": np.full(4, c.dwell_time_s)} if "recourse" in dec.names else {}
-        lbx = dec.pack(v=np.full(2 * N_SEG, -vmax), t=np.full(N_SEG, c.dwell_time_s), **extra)
-        extra = {"recourse": np.full(4, c.horizon_s)} if "recourse" in dec.names else {}
-        ubx = dec.pack(v=np.full(2 * N_SEG, vmax), t=np.full(N_SEG, c.horizon_s), **extra)
+        extra = {  # (lower, upper) of the variables only some variants have
+            "recourse": (np.full(4, c.dwell_time_s), np.full(4, c.horizon_s)),
+            "wait": (np.zeros(1), np.full(1, c.horizon_s)),
+            "slack": (np.zeros(1), np.full(1, np.inf)),
+        }
+        mine = [k for k in extra if k in dec.names]
+        lbx = dec.pack(
+            v=np.full(2 * N_SEG, -vmax),
+            t=np.full(N_SEG, c.dwell_time_s),
+            **{k: extra[k][0] for k in mine},
+        )
+        ubx = dec.pack(
+            v=np.full(2 * N_SEG, vmax), t=np.full(N_SEG, c.horizon_s), **{k: extra[k][1] for k in mine}
+        )
         lbg, ubg = self.problem.lbg.copy(), self.problem.ubg.copy()
         if committed:
             pinned = [dec.index("v", 0), dec.index("v", 1), dec.index("t", 0)]
             lbx[pinned] = 0.0
             ubx[pinned] = 0.0
             ubg[self.problem.abort_rows] = np.inf
-            if "robust" in self.problem.rows.names:
-                # The robust guarantee is the decision's; after proceeding the UAS flies to the
-                # car it sees, like the others (a lost rendezvous becomes a committed miss).
-                lbg[self.problem.rows["robust"]] = -np.inf
-                ubg[self.problem.rows["robust"]] = np.inf
+            for name in ("robust", "ahead"):
+                if name in self.problem.rows.names:
+                    # The worst-case rows are the decision's; after proceeding the UAS flies to
+                    # the car it sees, like the others (a lost rendezvous: a committed miss).
+                    lbg[self.problem.rows[name]] = -np.inf
+                    ubg[self.problem.rows[name]] = np.inf
         lo, hi = np.concatenate([lbx, lbg]), np.concatenate([ubx, ubg])
         return lbx, ubx, lbg, ubg, lo - _slack(lo), hi + _slack(hi)
 
@@ -278,11 +298,9 @@ class RendezvousPlanner:
         v2 = (x_r - x1) / t2
         v3 = (np.asarray(u.landing_m) - x_r) / t3
         v4 = (np.asarray(u.abort_m) - x1) / t4
-        extra = (
-            {"recourse": [t1 + t2, t3, t1 + t2, t3]}
-            if "recourse" in self.problem.decision.names
-            else {}
-        )
+        names = self.problem.decision.names
+        extra = {"recourse": [t1 + t2, t3, t1 + t2, t3]} if "recourse" in names else {}
+        extra.update({k: [0.0] for k in ("wait", "slack") if k in names})
         return self.problem.decision.pack(
             v=np.concatenate([v1, v2, v3, v4]), t=[t1, t2, t3, t4], **extra
         )
@@ -487,4 +505,5 @@ def plan_from_solution(
         "",
         np.array(z, dtype=float),
         np.array(zs["recourse"]) if "recourse" in zs else np.zeros(0),
+        float(zs["wait"][0]) if "wait" in zs else 0.0,
     )

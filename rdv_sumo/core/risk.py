@@ -3,8 +3,8 @@
 A decision risk measure maps what it looks at (`RiskInputs`: the plan, the prediction, the route,
 the UAS) and the configuration to joules, so adding one (CVaR, say) is one new function
 registered in `RISK_MEASURES`.  The worst case inside the confidence bound is flyable by
-default: the cheapest flight from the PNR that can actually meet a car driving along each end
-of the bound (`meeting_energy_J`).
+default: the cheapest flight from where the UAS decides that can actually meet a car driving
+along each end of the bound and then land (`meeting_energy_J`).
 """
 
 from __future__ import annotations
@@ -34,8 +34,9 @@ class RiskConfig:
     """`measure` names an entry of RISK_MEASURES; z is the half-width of the two-sided
     confidence bound in standard deviations (1.96 for 95 %); threshold E_risk^max in J.
 
-    worst_case: "flyable" (the cheapest flight from the PNR that meets a car driving along
-    each end of the bound and then lands, within v_max and t_max) or "same_times" (the
+    worst_case: "flyable" (the cheapest flight from the UAS's position at the decision, which
+    is where the committed flight starts, that meets a car driving along each end of the
+    bound and then lands, within v_max and t_max) or "same_times" (the
     paper's reading: legs 2 and 3 to the bound's ends at T_R, in the plan's own t₂ and t₃,
     whether or not a UAS can fly them).  look_ahead: also decide as soon as waiting one more
     step would leave the worst case no longer fitting the energy (besides t₁ ≤ ε)."""
@@ -68,8 +69,10 @@ class RiskInputs:
 
 @dataclass(frozen=True)
 class WorstCase:
-    """Energy of legs 2 + 3 (J) for a car at the bound's mean, low and high end; inf where
-    no flight can meet it.  `mission_J` adds E₁: the worst case the energy must cover."""
+    """Energy of the rendezvous flight (J) for a car at the bound's mean, low and high end;
+    inf where no flight can meet it.  `mission_J` adds `leg1_J` (E₁ when the flight leaves
+    from the PNR, the paper's same-times reading; 0 for the flyable one, which leaves from
+    here): the worst case the energy must cover."""
 
     nominal_J: float
     low_J: float
@@ -125,7 +128,7 @@ def meeting_energy_J(
     horizon_s: float,
     dwell_s: float,
 ) -> float:
-    """The cheapest legs 2 + 3 (J): from the PNR x₁, reached t₁ from now, meet a car at
+    """The cheapest legs 2 + 3 (J): from x₁, reached t₁ from now, meet a car at
     p(θ(T)) + offset at some T (straight, within v_max, leg 2 at least t_c), then fly to S_L
     within t_max (leg 3 at least t_c, at the most economical speed its time allows); inf when
     no T works.  θ(T) takes horizons T (s) from now."""
@@ -175,7 +178,10 @@ def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> Wo
         return WorstCase(
             float(plan.energies_J[1] + plan.energies_J[2]), float(ends[0]), float(ends[1]), e1
         )
-    x1, t1 = plan.waypoints_m[0], plan.decision_time_s
+    # Proceeding means flying from here, now: after the decision the plan's t₁ is pinned to 0
+    # (the commit re-plans leave from where the UAS is), so the worst case starts here too.
+    # The way through the PNR is one of the flights it considers (the robust recourse, below).
+    x0 = plan.start_m
     pred = ctx.prediction
 
     memo: dict[str, tuple[np.ndarray, tuple[np.ndarray, ...]]] = {}
@@ -194,8 +200,8 @@ def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> Wo
 
     costs = [
         meeting_energy_J(
-            x1,
-            t1,
+            x0,
+            0.0,
             along(w),
             plan.rendezvous_offset_m,
             ctx.path,
@@ -209,11 +215,10 @@ def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> Wo
         for k, which in ((1, 1), (2, 2)):
             meet, t3 = float(plan.recourse_s[2 * k - 2]), float(plan.recourse_s[2 * k - 1])
             theta = trajectories(np.array([meet]))[which][0]
-            costs[k] = min(
-                costs[k],
-                _legs_J(x1, t1, meet, t3, theta, plan.rendezvous_offset_m, ctx.path, ctx.uas),
-            )
-    return WorstCase(costs[0], costs[1], costs[2], e1)
+            x1, t1 = plan.waypoints_m[0], plan.decision_time_s
+            legs = _legs_J(x1, t1, meet, t3, theta, plan.rendezvous_offset_m, ctx.path, ctx.uas)
+            costs[k] = min(costs[k], e1 + legs)
+    return WorstCase(costs[0], costs[1], costs[2], 0.0)
 
 
 def _legs_J(

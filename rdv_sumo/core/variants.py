@@ -20,7 +20,9 @@ class PlannerVariant:
     hold at both ends of the confidence bound; decision_rule at t₁ ≤ ε: "risk" (ρ ≤ E_risk^max
     and the worst case fits, the paper), "nominal" (the mean plan fits), "worst_case" (the
     worst case fits); profile_prior: predict with the historical profile's own weights and no
-    spread; uses_ocp: False for constant-bearing pursuit, which plans nothing."""
+    spread; uses_ocp: False for constant-bearing pursuit, which plans nothing; arrive_early:
+    with the flyable worst case, leg 2 may end before the mean car arrives and the UAS waits
+    there, reaching the point before a car at the bound's fast end would pass it."""
 
     learns: bool
     variance_cost: bool
@@ -28,10 +30,11 @@ class PlannerVariant:
     decision_rule: DecisionRule
     profile_prior: bool
     uses_ocp: bool
+    arrive_early: bool = False
 
 
 VARIANTS: dict[str, PlannerVariant] = {
-    "risk_aware": PlannerVariant(True, True, False, "risk", False, True),
+    "risk_aware": PlannerVariant(True, True, False, "risk", False, True, arrive_early=True),
     "risk_neutral": PlannerVariant(True, False, False, "nominal", False, True),
     "robust": PlannerVariant(True, True, True, "worst_case", False, True),
     # prior_only has no spread to bound, so it decides on the mean plan

@@ -407,7 +407,7 @@ class Mission:
             self._aim_theta_m = plan.rendezvous_theta_m
         elif (
             st.commit_plan is None
-            or t - st.commit_time > st.commit_plan.durations_s[1] + self.config.time_step_s
+            or t - st.commit_time > st.commit_plan.meeting_leg_s + self.config.time_step_s
         ):
             # No new plan and the last one's rendezvous time has passed without a capture.
             st.phase, st.reason, st.legs = "aborting", f"rendezvous lost: {plan.status}", []
@@ -544,7 +544,7 @@ class Mission:
             legs = dict(
                 t1_s=float(ts[0]),
                 E1_J=float(es[0]),
-                t2_s=float(ts[1]),
+                t2_s=plan.meeting_leg_s,  # to the rendezvous, the wait at the point included
                 E2_J=float(es[1]),
                 t3_s=float(ts[2]),
                 E3_J=float(es[2]),
