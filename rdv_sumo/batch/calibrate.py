@@ -2,15 +2,18 @@
 on run folders (summary.json + log.parquet, as `rdv-sumo run`, `batch --keep-logs` and
 `calibrate` write them).
 
-A forecast is one plan's Gaussian prediction of θ_d at its planned rendezvous time
-T = t + t₁ + t₂, with mean and sd from the log; the truth is the car's true θ at T, interpolated
-in the log (a forecast whose T falls outside the log, or where the car had left the route, is
-not scored).  Scored: every deciding-phase plan, and the plan at the decision on its own.
+A forecast is one plan's prediction of θ_d at its planned rendezvous time T = t + t₁ + t₂
+(t₂ to the rendezvous, a wait at the point included), with mean and sd from the log: Gaussian,
+or shaped by the residual quantiles the run's summary.json names (`core.shape`); the truth is
+the car's true θ at T, interpolated in the log (a forecast whose T falls outside the log, or
+where the car had left the route, is not scored).  Scored: every deciding-phase plan, and the
+plan at the decision on its own.
 
 - coverage of the central 50/90/95 % intervals, overall and by horizon tercile, with Wilson
   95 % intervals; the risk check's own bound (the log's pred_theta_lo/hi_m) besides;
-- the PIT histogram (Φ((θ − mean)/sd) in 10 bins: flat when calibrated);
-- CRPS of the Gaussian forecast (`scoringrules`), m, and the mean 95 % width, m;
+- the PIT histogram (F(θ) in 10 bins: flat when calibrated);
+- CRPS (`scoringrules`: exact for a Gaussian, from 99 quantiles for a shaped forecast), m, and
+  the mean 95 % width, m;
 - for committed missions: how often the energy spent from the decision to the end stayed
   within the worst case predicted at the decision.
 """
@@ -29,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from rdv_sumo.batch.report import wilson_interval
+from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.errors import UserError
 
 LEVELS = (0.5, 0.9, 0.95)
@@ -42,7 +46,8 @@ class CalibrationError(UserError):
 @dataclass(frozen=True)
 class Forecasts:
     """The scored forecasts of a set of runs, one row each: run, horizon_s, mean_m, sd_m,
-    lo_m, hi_m (the risk check's bound), truth_m, at_decision."""
+    lo_m, hi_m (the risk check's bound), truth_m, at_decision, u (the standardised residual),
+    pit, crps_m, and in_50 / in_90 / in_95 (inside the central interval of that level)."""
 
     table: pd.DataFrame
     committed: pd.DataFrame  # per committed mission: spent_J, worst_case_J
@@ -117,7 +122,37 @@ def forecasts_of_run(name: str, summary: dict[str, Any], log: pd.DataFrame) -> p
             ),
         }
     )
-    return out[ok & (sd > 0)].reset_index(drop=True)
+    out = out[ok & (sd > 0)].reset_index(drop=True)
+    shape = summary.get("residual_shape")
+    return _scored(out, ResidualShape.from_dict(shape) if shape else None)
+
+
+_CRPS_LEVELS = np.arange(1, 100) / 100.0  # the quantiles a shaped forecast's CRPS is read at
+
+
+def _scored(f: pd.DataFrame, shape: ResidualShape | None) -> pd.DataFrame:
+    """Adds u, the PIT, the CRPS and the interval indicators of each forecast."""
+    import scoringrules  # the maintained implementations of the CRPS
+
+    if f.empty:
+        return f
+    u = ((f["truth_m"] - f["mean_m"]) / f["sd_m"]).to_numpy()
+    h = f["horizon_s"].to_numpy()
+    truth, mean, sd = (f[k].to_numpy() for k in ("truth_m", "mean_m", "sd_m"))
+    f = f.assign(u=u)
+    if shape is None:
+        f["pit"] = [NormalDist().cdf(x) for x in u]
+        f["crps_m"] = scoringrules.crps_normal(truth, mean, sd)
+        for level in LEVELS:
+            f[f"in_{round(level * 100)}"] = np.abs(u) <= NormalDist().inv_cdf(0.5 + level / 2)
+        return f
+    f["pit"] = shape.cdf(u, h)
+    q = np.stack([shape.quantile(a, h) for a in _CRPS_LEVELS], axis=-1)
+    f["crps_m"] = scoringrules.crps_quantile(truth, mean[:, None] + sd[:, None] * q, _CRPS_LEVELS)
+    for level in LEVELS:
+        lo, hi = shape.quantile(0.5 - level / 2, h), shape.quantile(0.5 + level / 2, h)
+        f[f"in_{round(level * 100)}"] = (lo <= u) & (u <= hi)
+    return f
 
 
 def committed_energy(name: str, summary: dict[str, Any], log: pd.DataFrame) -> dict | None:
@@ -164,29 +199,19 @@ def _coverage(inside: np.ndarray) -> dict[str, float]:
 
 def scores(f: pd.DataFrame) -> dict[str, Any]:
     """Coverage per level (and of the risk check's bound), PIT histogram, CRPS, widths."""
-    import scoringrules  # the maintained implementation of the Gaussian CRPS
-
-    u = (f["truth_m"] - f["mean_m"]) / f["sd_m"]
     out: dict[str, Any] = {"forecasts": int(len(f))}
     for level in LEVELS:
-        zq = NormalDist().inv_cdf(0.5 + level / 2)
-        out[f"coverage_{round(level * 100)}"] = _coverage(np.abs(u.to_numpy()) <= zq)
+        key = round(level * 100)
+        out[f"coverage_{key}"] = _coverage(f[f"in_{key}"].to_numpy(bool))
     out["coverage_risk_bound"] = _coverage(
         ((f["lo_m"] <= f["truth_m"]) & (f["truth_m"] <= f["hi_m"])).to_numpy()
     )
-    pit = np.array([NormalDist().cdf(x) for x in u])
-    hist = np.histogram(pit, bins=PIT_BINS, range=(0.0, 1.0))[0]
+    hist = np.histogram(f["pit"].to_numpy(float), bins=PIT_BINS, range=(0.0, 1.0))[0]
     out["pit_histogram"] = [int(h) for h in hist]
     out["pit_ratio_min"] = float(hist.min() / (len(f) / PIT_BINS))
     out["pit_ratio_max"] = float(hist.max() / (len(f) / PIT_BINS))
-    out["crps_m"] = float(
-        np.mean(
-            scoringrules.crps_normal(
-                f["truth_m"].to_numpy(), f["mean_m"].to_numpy(), f["sd_m"].to_numpy()
-            )
-        )
-    )
-    out["width_95_m"] = float(np.mean(2 * NormalDist().inv_cdf(0.975) * f["sd_m"]))
+    out["crps_m"] = float(np.mean(f["crps_m"].to_numpy(float)))
+    out["width_95_m"] = float(np.mean(f["hi_m"] - f["lo_m"]))
     return out
 
 
@@ -245,3 +270,21 @@ def format_report(r: dict[str, Any]) -> str:
             f"{c['coverage']:.3f} of {c['n']} [{c['wilson_lo']:.3f}, {c['wilson_hi']:.3f}]"
         )
     return "\n".join(out)
+
+
+def fit_shape(fc: Forecasts, bins: int = 6) -> ResidualShape:
+    """The residual shape of these forecasts (split conformal: fit it on runs whose seeds no
+    evaluation uses): quantiles of u = (θ − mean)/sd of every scored plan, in horizon bins."""
+    f = fc.table
+    return ResidualShape.fit(f["u"].to_numpy(float), f["horizon_s"].to_numpy(float), bins)
+
+
+def shape_toml(shape: ResidualShape) -> str:
+    """The registry line for a network's shape, as `networks/registry.toml` holds it."""
+    d = shape.to_dict()
+    rows = ",\n    ".join("[" + ", ".join(f"{x:g}" for x in row) + "]" for row in d["quantiles"])
+    return (
+        f"shape = {{ samples = {d['samples']}, horizon_s = [{', '.join(f'{x:g}' for x in d['horizon_s'])}],\n"
+        f"  levels = [{', '.join(f'{x:g}' for x in d['levels'])}],\n"
+        f"  quantiles = [\n    {rows}] }}"
+    )

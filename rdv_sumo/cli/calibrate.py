@@ -11,8 +11,10 @@ from pathlib import Path
 from rdv_sumo.batch.calibrate import (
     calibration_report,
     collect,
+    fit_shape,
     format_report,
     read_runs,
+    shape_toml,
 )
 from rdv_sumo.batch.run import default_workers, run_batch
 from rdv_sumo.batch.sweep import parse_sweep
@@ -20,6 +22,8 @@ from rdv_sumo.mission.scenario import resolve_scenario_path
 from rdv_sumo.outputs import atomic_path, jsonable, write_figure
 
 EVALUATION_SEEDS = "1000:1300"  # never used by a test or a fit
+FIT_SEEDS = "200:400"  # --fit-shape's default: a seed stream of its own
+FIRST_EVALUATION_SEED = 1000
 
 
 def seed_range(text: str) -> list[int]:
@@ -49,6 +53,15 @@ def _override(text: str) -> tuple[str, object]:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     target = Path(args.target)
+    if args.seeds is None:
+        args.seeds = seed_range(FIT_SEEDS if args.fit_shape else EVALUATION_SEEDS)
+    if args.fit_shape and not target.is_dir() and max(args.seeds) >= FIRST_EVALUATION_SEED:
+        print(
+            f"rdv-sumo calibrate: error: --fit-shape fits on seeds of its own; seeds ≥ "
+            f"{FIRST_EVALUATION_SEED} are evaluation seeds, never fitted on (try --seeds {FIT_SEEDS})",
+            file=sys.stderr,
+        )
+        return 2
     if target.is_dir():
         out = Path(args.out) if args.out else target
         runs = target
@@ -71,15 +84,23 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         )
         print(f"{stats.ran} missions run, {stats.skipped} already in {out}", file=sys.stderr)
         runs = out / "runs"
-    report = calibration_report(collect(read_runs(runs)))
+    fc = collect(read_runs(runs))
+    report = calibration_report(fc)
     folder = out / "calibration"
     files = [folder / "calibration.json"]
     with atomic_path(files[0]) as tmp:
         tmp.write_text(json.dumps(jsonable(report), indent=2, sort_keys=True) + "\n")
+    if args.fit_shape:
+        shape = fit_shape(fc)
+        files.append(folder / "shape.json")
+        with atomic_path(files[-1]) as tmp:
+            tmp.write_text(json.dumps(shape.to_dict(), indent=2) + "\n")
+        print(
+            f"# the residual shape, for the network's entry in networks/registry.toml:\n{shape_toml(shape)}"
+        )
     if not args.no_figures:
         from rdv_sumo.viz.calibration import pit_figure, reliability_figure
 
-        fc = collect(read_runs(runs))
         f = fc.table
         write_figure(
             folder / "reliability.png",
@@ -108,9 +129,15 @@ def add_cli(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--seeds",
         type=seed_range,
-        default=seed_range(EVALUATION_SEEDS),
+        default=None,
         help=f"seeds to fly a scenario on (default {EVALUATION_SEEDS}: evaluation "
-        "seeds, never used by a test or a fit)",
+        f"seeds, never used by a test or a fit; with --fit-shape {FIT_SEEDS})",
+    )
+    p.add_argument(
+        "--fit-shape",
+        action="store_true",
+        help="also fit the residual shape of the calibrated model on these runs (split "
+        "conformal: on seeds below 1000) and print its networks/registry.toml entry",
     )
     p.add_argument(
         "--set",

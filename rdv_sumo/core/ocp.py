@@ -26,6 +26,7 @@ from rdv_sumo.core.energy import segment_energy_J, straight_leg_energy_from_sq_J
 from rdv_sumo.core.layout import Layout
 from rdv_sumo.core.path import Path
 from rdv_sumo.core.regression import Psi
+from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.core.uas import UASConfig
 
@@ -108,6 +109,7 @@ def build_problem(
     worst_case: str = "flyable",
     dwell_time_s: float = 1.0,
     arrive_early: bool = False,
+    shape: ResidualShape | None = None,
 ) -> Problem:
     """The one place the OCP is written down.
 
@@ -122,6 +124,9 @@ def build_problem(
     E₂ includes the hover), and asks, softly, that a car at the bound's fast end not have
     passed the point when the UAS gets there: waiting costs little, catching up may be
     impossible for a UAS hardly faster than the car.
+
+    The bound's ends are mean ∓ z·sd, or with a residual `shape` its quantiles at Φ(∓z)
+    (`rdv_sumo.core.shape`), at their own horizon.
     """
     flyable = robust and worst_case == "flyable"
     early = arrive_early and worst_case == "flyable" and not robust
@@ -181,11 +186,17 @@ def build_problem(
         )
         return q["theta0"] + ca.dot(q["mu"], psi_h), var_h
 
+    def factor(sign: float, horizon: ca.SX) -> ca.SX:
+        """The bound's end (sign −1 low, +1 high) in sds from the mean, at `horizon`."""
+        return (
+            sign * confidence_z if shape is None else shape.factor_ca(sign, confidence_z, horizon)
+        )
+
     if early:
         slack = z[decision["slack"]][0]
         arrive = t[0] + t[1]
         mean_a, var_a = predicted(arrive)
-        fast = mean_a + confidence_z * ca.sqrt(var_a + 1e-9)
+        fast = mean_a + factor(1.0, arrive) * ca.sqrt(var_a + 1e-9)
         rows.append(("ahead", fast - theta_r - slack, [-np.inf], [0.0]))
     if flyable:
         rz = z[decision["recourse"]]
@@ -193,7 +204,7 @@ def build_problem(
         for k, sign in enumerate((-1.0, 1.0)):
             meet, t3 = rz[2 * k], rz[2 * k + 1]
             mean_m, var_m = predicted(meet)
-            end = path.position_ca(mean_m + sign * confidence_z * ca.sqrt(var_m + 1e-9))
+            end = path.position_ca(mean_m + factor(sign, meet) * ca.sqrt(var_m + 1e-9))
             end = end + q["rdv_offset"]
             tau2 = meet - t[0]
             d2 = ca.sumsqr(end - x1)
@@ -214,7 +225,7 @@ def build_problem(
         sd = ca.sqrt(var + 1e-9)  # the offset keeps the derivative finite at zero variance
         g_robust = []
         for sign in (-1.0, 1.0):
-            end = path.position_ca(theta_r + sign * confidence_z * sd) + q["rdv_offset"]
+            end = path.position_ca(theta_r + factor(sign, t_r) * sd) + q["rdv_offset"]
             d2 = ca.sumsqr(end - x1)
             d3 = ca.sumsqr(q["s_land"] - end)
             e2 = straight_leg_energy_from_sq_J(d2, t[1], masses[1], alpha)

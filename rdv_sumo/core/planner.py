@@ -29,6 +29,7 @@ from rdv_sumo.core.ocp import (
 from rdv_sumo.core.path import Path
 from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.regression import Posterior, Psi
+from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.core.variants import VARIANTS, PlannerKind, PlannerVariant
@@ -150,9 +151,11 @@ class RendezvousPlanner:
         confidence_z: float = 1.96,
         spread: ProcessSpread | None = None,
         worst_case: str = "flyable",
+        shape: ResidualShape | None = None,
     ) -> None:
         """`spread` (σ²_proc) and the noise scale of the inputs make the calibrated model;
-        `worst_case` is the risk check's reading, which the robust variant's rows follow."""
+        `worst_case` is the risk check's reading, which the robust variant's rows follow;
+        `shape` the residuals' (`core.shape`) that the bound's ends are read from."""
         self.config = config
         self.uas = uas
         self.path = path
@@ -161,6 +164,7 @@ class RendezvousPlanner:
         self.confidence_z = confidence_z
         self.spread = spread or ProcessSpread()
         self.worst_case = worst_case
+        self.shape = shape
         self._variance_weight = config.variance_weight if config.variant.variance_cost else 0.0
         self.problem = self.build()
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
@@ -197,6 +201,7 @@ class RendezvousPlanner:
             self.worst_case,
             c.dwell_time_s,
             c.variant.arrive_early,
+            self.shape,
         )
 
     # -- parameters -------------------------------------------------------------------------
@@ -234,6 +239,7 @@ class RendezvousPlanner:
             inputs.theta0_var_m2,
             inputs.parameter_var_scale,
             self.spread,
+            self.shape,
         )
 
     def _make_bounds(self, committed: bool) -> tuple[np.ndarray, ...]:
@@ -253,7 +259,9 @@ class RendezvousPlanner:
             **{k: extra[k][0] for k in mine},
         )
         ubx = dec.pack(
-            v=np.full(2 * N_SEG, vmax), t=np.full(N_SEG, c.horizon_s), **{k: extra[k][1] for k in mine}
+            v=np.full(2 * N_SEG, vmax),
+            t=np.full(N_SEG, c.horizon_s),
+            **{k: extra[k][1] for k in mine},
         )
         lbg, ubg = self.problem.lbg.copy(), self.problem.ubg.copy()
         if committed:

@@ -6,7 +6,9 @@
 with ψ(T) = Ψ(t_c + T) − Ψ(t_c) on the car's clock t_c.  The paper's model has c = 1 and no
 process term; the calibrated one scales the parameter variance by the noise variance it learns
 (c) and adds the spread of what the driver will still do before the rendezvous (σ²_proc,
-fitted on held-out probe traces).  The planner writes the same formula in CasADi.
+fitted on held-out probe traces), and may carry the measured shape of its residuals
+(`core.shape`: a conformal correction, so the bound need not be symmetric).  The planner writes
+the same formulas in CasADi.
 """
 
 from __future__ import annotations
@@ -16,13 +18,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from rdv_sumo.core.regression import Posterior, Psi
+from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.core.spread import ProcessSpread
 
 
 @dataclass(frozen=True, eq=False)
 class Prediction:
     """θ_d at horizons T (s) from now: θ₀ (m) measured at car time t_c (s), the posterior, ψ,
-    Var θ₀ (m²), the factor c on the parameter variance and σ²_proc(T)."""
+    Var θ₀ (m²), the factor c on the parameter variance, σ²_proc(T) and the residuals' shape
+    (None: Gaussian)."""
 
     theta0_m: float
     car_time_s: float
@@ -31,6 +35,7 @@ class Prediction:
     theta0_var_m2: float = 0.0
     parameter_var_scale: float = 1.0
     spread: ProcessSpread = ProcessSpread()
+    shape: ResidualShape | None = None
 
     def mean_var(self, horizon_s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Mean (m) and variance (m²) of θ_d(t₀ + T) for each horizon T (s)."""
@@ -45,7 +50,43 @@ class Prediction:
         return mean, np.maximum(var, 0.0)
 
     def bound_m(self, horizon_s: np.ndarray | float, z: float) -> tuple[np.ndarray, np.ndarray]:
-        """θ at mean ∓ z·sd at each horizon (m): the two ends of the confidence bound."""
+        """The two ends of the confidence bound at each horizon (m): mean ∓ z·sd, or with a
+        shape the residual quantiles at Φ(∓z)."""
         mean, var = self.mean_var(horizon_s)
-        sd = np.sqrt(var)
+        return bound_from_m(mean, np.sqrt(var), z, horizon_s, self.shape)
+
+    def end_trajectories_m(
+        self, horizon_s: np.ndarray, z: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The mean and the two ends of the bound as trajectories of a car (m), at horizons
+        T ≥ 0 (s).  A car never reverses, so every quantile of its position is non-decreasing
+        in T: where the bound's low end would recede (its sd growing faster than the mean),
+        the slow car keeps the furthest point it has reached, lo*(T) = max(lo(T), lo(T') for
+        T' ≤ T on a 0.5 s grid); where lo does not recede lo* = lo exactly."""
+        T = np.asarray(horizon_s, dtype=float)
+        mean, var = self.mean_var(T)
+        lo, hi = bound_from_m(mean, np.sqrt(var), z, T, self.shape)
+        if T.size:
+            grid = np.arange(0.0, float(T.max()) + _ENVELOPE_STEP_S, _ENVELOPE_STEP_S)
+            g_lo = np.maximum.accumulate(self.bound_m(grid, z)[0])
+            k = np.clip(np.searchsorted(grid, T, side="right") - 1, 0, grid.size - 1)
+            lo = np.maximum(lo, g_lo[k])
+        return mean, lo, hi
+
+
+_ENVELOPE_STEP_S = 0.5  # the grid of the slow end's non-receding envelope (s)
+
+
+def bound_from_m(
+    mean_m: np.ndarray | float,
+    sd_m: np.ndarray | float,
+    z: float,
+    horizon_s: np.ndarray | float,
+    shape: ResidualShape | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The bound's ends (m) for a mean and sd (m) at horizons (s): Gaussian or shaped."""
+    mean, sd = np.asarray(mean_m, dtype=float), np.asarray(sd_m, dtype=float)
+    if shape is None:
         return mean - z * sd, mean + z * sd
+    lo, hi = shape.factors(z, horizon_s)
+    return mean + lo.reshape(np.shape(mean)) * sd, mean + hi.reshape(np.shape(mean)) * sd

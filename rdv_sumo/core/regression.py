@@ -345,6 +345,8 @@ class RegressionConfig:
     model: str = "paper"
     spread: str = "network"  # calibrated: σ²_proc fitted for the network | for the profile file
     noise_prior_samples: float = 10.0  # calibrated: the weight of σ₀² in the learned noise
+    # calibrated: the residual quantiles measured for the network (`core.shape`), or a Gaussian
+    shape: str = "network"
 
     __optional__ = (
         "rff_features",
@@ -354,6 +356,7 @@ class RegressionConfig:
         "prior_source",
         "spread",
         "noise_prior_samples",
+        "shape",
     )
 
     def __post_init__(self) -> None:
@@ -365,6 +368,8 @@ class RegressionConfig:
             raise ValueError("model must be 'paper' (the paper's variance) or 'calibrated'")
         if self.spread not in ("network", "profile"):
             raise ValueError("spread must be 'network' or 'profile'")
+        if self.shape not in ("network", "gaussian"):
+            raise ValueError("shape must be 'network' (measured residual quantiles) or 'gaussian'")
         if self.noise_prior_samples <= 0:
             raise ValueError("noise_prior_samples must be positive")
         if self.degree < 1:

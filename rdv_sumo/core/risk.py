@@ -22,7 +22,8 @@ from rdv_sumo.core.energy import (
 )
 from rdv_sumo.core.path import Path
 from rdv_sumo.core.planner import Plan
-from rdv_sumo.core.prediction import Prediction
+from rdv_sumo.core.prediction import Prediction, bound_from_m
+from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.core.uas import UASConfig
 
 Action = Literal["proceed", "abort"]
@@ -107,10 +108,13 @@ def rendezvous_legs_energy_J(
     return straight_leg_energy_J(d2, t2, m[1], a) + straight_leg_energy_J(d3, t3, m[2], a)
 
 
-def confidence_bound_m(plan: Plan, z: float) -> tuple[float, float]:
-    """θ at mean ∓ z·sd of the predicted rendezvous position (m)."""
+def confidence_bound_m(
+    plan: Plan, z: float, shape: ResidualShape | None = None
+) -> tuple[float, float]:
+    """The bound's ends at the predicted rendezvous (m): mean ∓ z·sd, or shaped."""
     sd = float(np.sqrt(max(plan.rendezvous_var_m2, 0.0)))
-    return plan.rendezvous_theta_m - z * sd, plan.rendezvous_theta_m + z * sd
+    lo, hi = bound_from_m(plan.rendezvous_theta_m, sd, z, plan.rendezvous_time_s, shape)
+    return float(lo), float(hi)
 
 
 # Meeting-time grids (s): a coarse pass (every 0.5 s for the first minute after the PNR, every
@@ -173,7 +177,7 @@ def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> Wo
     e1 = float(plan.energies_J[0])
     if kind == "same_times":
         ends = rendezvous_legs_energy_J(
-            plan, ctx.path, ctx.uas, np.array(confidence_bound_m(plan, z))
+            plan, ctx.path, ctx.uas, np.array(confidence_bound_m(plan, z, ctx.prediction.shape))
         )
         return WorstCase(
             float(plan.energies_J[1] + plan.energies_J[2]), float(ends[0]), float(ends[1]), e1
@@ -190,9 +194,7 @@ def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> Wo
         # The three trajectories share their (coarse) grid: ψ and Var once per grid.
         last = memo.get("last")
         if last is None or last[0].shape != T.shape or not np.array_equal(last[0], T):
-            mean, var = pred.mean_var(T)
-            sd = np.sqrt(var)
-            memo["last"] = (T, (mean, mean - z * sd, mean + z * sd))
+            memo["last"] = (T, pred.end_trajectories_m(T, z))
         return memo["last"][1]
 
     def along(which: int) -> Callable[[np.ndarray], np.ndarray]:

@@ -19,7 +19,12 @@ from rdv_sumo.core.spread import NoiseScale
 from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.loop import Mission, MissionResult
-from rdv_sumo.mission.profiles import prior_for_mission, profile_for_mission, spread_for_mission
+from rdv_sumo.mission.profiles import (
+    prior_for_mission,
+    profile_for_mission,
+    shape_for_mission,
+    spread_for_mission,
+)
 from rdv_sumo.mission.records import MissionSummary
 from rdv_sumo.mission.run_files import run_files
 from rdv_sumo.mission.scenario import Scenario
@@ -107,6 +112,7 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
         scenario.risk.confidence_z,
         spread_for_mission(scenario, world),
         scenario.risk.worst_case,
+        shape_for_mission(scenario, world),
     )
     noise = (
         NoiseScale.prior(scenario.measurement.speed_noise_std_mps, reg.noise_prior_samples)

@@ -374,6 +374,10 @@ class Mission:
             decision = decide(
                 ctx, self.risk, energy_avail, rule=cfg.variant.decision_rule, assessed=assessed
             )
+            if trigger == "look_ahead" and decision.action != "proceed":
+                # The look-ahead is a chance to proceed while the worst case still fits, not a
+                # reason to give up early: the abort path still holds, t₁ ≤ ε decides as before.
+                return plan, assessed[1]
             st.posterior_at_decision = self.regression.posterior
             st.decision_trigger = trigger
             if decision.action == "proceed":
@@ -520,6 +524,7 @@ class Mission:
             world_time_offset_s=st.world_t0,
             confidence_z=self.risk.confidence_z,
             decision_trigger=st.decision_trigger,
+            residual_shape=self.planner.shape.to_dict() if self.planner.shape else None,
         )
         posteriors = {"final": self.regression.posterior}
         if st.posterior_at_decision is not None:
@@ -537,8 +542,12 @@ class Mission:
         energy_J: float,
     ) -> StepRecord:
         nan = math.nan
-        # the bound the risk check used: mean ∓ z·sd at the planned rendezvous
-        lo, hi = confidence_bound_m(plan, self.risk.confidence_z) if plan else (nan, nan)
+        # the bound the risk check used at the planned rendezvous (mean ∓ z·sd, or shaped)
+        lo, hi = (
+            confidence_bound_m(plan, self.risk.confidence_z, self.planner.shape)
+            if plan
+            else (nan, nan)
+        )
         if plan is not None:
             ts, es = plan.durations_s, plan.energies_J
             legs = dict(

@@ -18,6 +18,7 @@ from typing import Any
 
 from rdv_sumo.core.profile import TabulatedProfile
 from rdv_sumo.core.regression import Basis, Posterior
+from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.history.fit import basis_descriptor, fit_prior
 from rdv_sumo.history.make import (
@@ -36,7 +37,7 @@ from rdv_sumo.history.store import (
 from rdv_sumo.mission.scenario import Scenario, ScenarioError
 from rdv_sumo.shipped import cache_dir, is_shipped
 from rdv_sumo.worlds.registry import WORLDS
-from rdv_sumo.worlds.sumo.networks import network_spread
+from rdv_sumo.worlds.sumo.networks import network_shape, network_spread
 
 
 def _sumo_scenario(scenario: Scenario) -> None:
@@ -257,3 +258,15 @@ def prior_for_mission(scenario: Scenario, world: Any, basis: Basis) -> Posterior
     if history.meta.get("basis") == basis_descriptor(basis):
         return history.prior(b)
     return fit_prior(history.traces, history.profile, basis, b)
+
+
+def shape_for_mission(scenario: Scenario, world: Any) -> ResidualShape | None:
+    """The residual shape of the calibrated model: the registry's for the scenario's network
+    (measured with `rdv-sumo calibrate SCENARIO --fit-shape`), None (a Gaussian) for the
+    paper's model, for `[regression] shape = "gaussian"` and for networks without one."""
+    reg = scenario.regression
+    if reg.model != "calibrated" or reg.shape != "network":
+        return None
+    if getattr(world, "network_path", None) is None:
+        return None
+    return network_shape(getattr(scenario.world_config, "network", ""))

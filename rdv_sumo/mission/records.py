@@ -39,6 +39,9 @@ class MissionSummary:
     final_position_m: tuple[float, float] | None = None
     confidence_z: float | None = None  # the bound the risk check used: mean ± z·sd
     decision_trigger: str | None = None  # "t1" (t₁ ≤ ε) or "look_ahead"
+    # the calibrated model's residual quantiles (`ResidualShape.to_dict`): the bound and the
+    # predictive CDF were read from them; absent for a Gaussian prediction
+    residual_shape: dict[str, Any] | None = None
     world_report: Any = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -47,6 +50,7 @@ class MissionSummary:
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)
             if f.name != "world_report"
+            and not (f.name == "residual_shape" and self.residual_shape is None)
         }
         if out["final_position_m"] is not None:
             out["final_position_m"] = list(out["final_position_m"])

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -22,8 +21,9 @@ def reliability_figure(sets: dict[str, pd.DataFrame]) -> Any:
     for name, f in sets.items():
         if f is None or not len(f):
             continue
-        u = np.abs((f["truth_m"] - f["mean_m"]) / f["sd_m"]).to_numpy()
-        observed = [float(np.mean(u <= NormalDist().inv_cdf(0.5 + p / 2))) for p in _NOMINAL]
+        # inside the central interval of level p ⇔ |PIT − ½| ≤ p/2, whatever the forecast's shape
+        off = np.abs(f["pit"].to_numpy(float) - 0.5)
+        observed = [float(np.mean(off <= p / 2)) for p in _NOMINAL]
         ax.plot(_NOMINAL, observed, marker="o", ms=3, lw=1.2, label=f"{name} (n = {len(f)})")
     ax.set_xlabel("nominal coverage of the central interval")
     ax.set_ylabel("observed coverage")
@@ -34,12 +34,11 @@ def reliability_figure(sets: dict[str, pd.DataFrame]) -> Any:
 
 
 def pit_figure(f: pd.DataFrame, bins: int = 10) -> Any:
-    """The PIT histogram Φ((θ − mean)/sd) of every plan, against the flat line of a calibrated
-    forecast and its 0.5–1.5× band."""
+    """The PIT histogram F(θ) of every plan (its `pit` column), against the flat line of a
+    calibrated forecast and its 0.5–1.5× band."""
     fig = style.figure(4.4, 3.2, layout="constrained")
     ax = fig.subplots()
-    u = ((f["truth_m"] - f["mean_m"]) / f["sd_m"]).to_numpy()
-    pit = np.array([NormalDist().cdf(x) for x in u])
+    pit = f["pit"].to_numpy(float)
     ax.hist(pit, bins=bins, range=(0, 1), color=style.PROFILE_COLOR, alpha=0.8)
     flat = len(pit) / bins
     ax.axhline(flat, color=style.DECISION_COLOR, lw=1.0, label="uniform")

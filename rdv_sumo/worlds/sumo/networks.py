@@ -23,6 +23,7 @@ import tomllib
 from dataclasses import dataclass
 from functools import lru_cache
 
+from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.shipped import cache_dir as shipped_cache_dir
 from rdv_sumo.shipped import shipped_dir
@@ -52,6 +53,7 @@ class NetworkEntry:
     path: str = ""
     options: tuple[str, ...] = ()
     spread: tuple[float, float] | None = None  # the fitted (q (m/s)², τ s) of its traffic
+    shape: ResidualShape | None = None  # the calibrated model's measured residual quantiles
 
 
 @lru_cache(maxsize=1)
@@ -78,6 +80,7 @@ def _registry() -> dict[str, NetworkEntry]:
             path=str(table.get("path", "")),
             options=tuple(str(o) for o in table.get("options", ())),
             spread=_spread_of(name, table.get("spread")),
+            shape=_shape_of(name, table.get("shape")),
         )
     return entries
 
@@ -106,6 +109,24 @@ def _spread_of(name: str, table: object) -> tuple[float, float] | None:
             "correlation_time_s (as `rdv-sumo history --network-spread` prints)"
         )
     return (float(table["speed_var_m2ps2"]), float(table["correlation_time_s"]))
+
+
+def _shape_of(name: str, table: object) -> ResidualShape | None:
+    if table is None:
+        return None
+    try:
+        return ResidualShape.from_dict(table)  # type: ignore[arg-type]
+    except (KeyError, TypeError, ValueError) as e:
+        raise WorldError(
+            f"{REGISTRY_FILE}: network {name!r}: shape is not valid ({e}); paste it as "
+            "`rdv-sumo calibrate SCENARIO --seeds A:B --fit-shape` prints it"
+        ) from None
+
+
+def network_shape(name: str) -> ResidualShape | None:
+    """The residual shape measured for a registered network, None for others."""
+    entry = _registry().get(name)
+    return entry.shape if entry is not None else None
 
 
 def network_spread(name: str) -> ProcessSpread | None:

@@ -1,0 +1,142 @@
+"""The residual shape (conformal correction) of the calibrated model: fit, quantiles, CDF, the
+CasADi twin, the bound it gives and the non-receding slow end of the risk check."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from test_calibrate import _synthetic_run
+
+from rdv_sumo.batch.calibrate import calibration_report, collect, fit_shape
+from rdv_sumo.core.prediction import Prediction
+from rdv_sumo.core.regression import PolynomialBasis, make_psi
+from rdv_sumo.core.shape import LEVELS, ResidualShape
+from rdv_sumo.core.spread import ProcessSpread
+
+from conftest import PROFILE, paper_regression
+
+
+def _skewed(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Left-skewed residuals, as a car that may stop but hardly outrun its prediction: a
+    standard normal mirrored into a long left tail and a short right one."""
+    x = rng.standard_normal(n)
+    return np.where(x < 0, 2.0 * x, 0.5 * x)
+
+
+def test_the_fit_gives_the_empirical_quantiles_of_each_horizon_bin():
+    rng = np.random.default_rng(1)
+    h = rng.uniform(0.0, 30.0, 6000)
+    u = _skewed(rng, h.size) * (1.0 + h / 30.0)  # wider with the horizon
+    shape = ResidualShape.fit(u, h, bins=3)
+    assert len(shape.horizon_s) == 3 and shape.samples == 6000
+    edges = np.quantile(h, [0, 1 / 3, 2 / 3, 1])
+    for b in range(3):
+        sel = (h >= edges[b]) & ((h < edges[b + 1]) if b < 2 else (h <= edges[b + 1]))
+        assert shape.horizon_s[b] == pytest.approx(np.median(h[sel]))
+        np.testing.assert_allclose(shape.quantiles[b], np.quantile(u[sel], LEVELS))
+    # the bound's factors at z = 1.96 are the 2.5 % and 97.5 % quantiles, asymmetric here
+    lo, hi = shape.factors(1.96, np.array(shape.horizon_s))
+    # (Φ(−1.96) = 0.02500, to 2e-6)
+    np.testing.assert_allclose(lo, [r[LEVELS.index(0.025)] for r in shape.quantiles], atol=1e-3)
+    np.testing.assert_allclose(hi, [r[LEVELS.index(0.975)] for r in shape.quantiles], atol=1e-3)
+    assert np.all(-lo > 2.5 * hi)
+
+
+def test_the_cdf_inverts_the_quantiles_and_the_casadi_twin_agrees():
+    rng = np.random.default_rng(2)
+    h = rng.uniform(2.0, 40.0, 4000)
+    shape = ResidualShape.fit(_skewed(rng, h.size), h, bins=4)
+    T = np.array([0.0, 3.0, 11.5, 25.0, 60.0])  # before, between and past the bin centres
+    for level in (0.025, 0.3, 0.5, 0.975):
+        q = shape.quantile(level, T)
+        np.testing.assert_allclose(shape.cdf(q, T), level, atol=1e-9)
+        x = ca.SX.sym("T")
+        f = ca.Function("q", [x], [shape.quantile_ca(level, x)])
+        np.testing.assert_allclose([float(f(t)) for t in T], q, rtol=1e-12, atol=1e-12)
+    # constant beyond the outermost centres
+    assert shape.quantile(0.5, 0.0)[0] == shape.quantile(0.5, shape.horizon_s[0])[0]
+    assert shape.quantile(0.5, 1e3)[0] == shape.quantile(0.5, shape.horizon_s[-1])[0]
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(horizon_s=(5.0, 5.0)),
+        dict(levels=(0.5, 0.4)),
+        dict(quantiles=((1.0, 0.0), (0.0, 1.0))),
+    ],
+)
+def test_a_malformed_shape_is_refused(bad):
+    good = dict(horizon_s=(5.0, 10.0), levels=(0.4, 0.5), quantiles=((0.0, 1.0), (0.0, 1.0)))
+    with pytest.raises(ValueError, match="shape"):
+        ResidualShape(**{**good, **bad})
+
+
+def test_a_shaped_prediction_reads_its_bound_from_the_quantiles():
+    basis = PolynomialBasis(1)
+    blr, _ = paper_regression(0)
+    psi = make_psi(basis, PROFILE, horizon_s=300.0)
+    rng = np.random.default_rng(3)
+    h = rng.uniform(0.0, 40.0, 3000)
+    shape = ResidualShape.fit(_skewed(rng, h.size), h, bins=3)
+    gauss = Prediction(0.0, 0.0, blr.posterior, psi, 4.0, 1.0, ProcessSpread(20.0, 15.0))
+    shaped = Prediction(0.0, 0.0, blr.posterior, psi, 4.0, 1.0, ProcessSpread(20.0, 15.0), shape)
+    T = np.array([5.0, 20.0, 35.0])
+    mean, var = gauss.mean_var(T)
+    lo_g, hi_g = gauss.bound_m(T, 1.96)
+    np.testing.assert_allclose(lo_g, mean - 1.96 * np.sqrt(var))
+    lo, hi = shaped.bound_m(T, 1.96)
+    qlo, qhi = shape.factors(1.96, T)
+    np.testing.assert_allclose(lo, mean + qlo * np.sqrt(var))
+    np.testing.assert_allclose(hi, mean + qhi * np.sqrt(var))
+
+
+def test_the_slow_end_of_the_risk_check_never_recedes():
+    """A car does not reverse: where mean − z·sd falls with the horizon (sd growing faster than
+    the mean) the slow car keeps the furthest point it reached; elsewhere it is untouched."""
+    basis = PolynomialBasis(1)
+    blr, _ = paper_regression(0)
+    psi = make_psi(basis, PROFILE, horizon_s=300.0)
+    wide = Prediction(0.0, 0.0, blr.posterior, psi, 4.0, 1.0, ProcessSpread(400.0, 30.0))
+    T = np.linspace(0.0, 120.0, 241)
+    mean, lo_star, hi = wide.end_trajectories_m(T, 1.96)
+    lo, hi_b = wide.bound_m(T, 1.96)
+    assert np.any(np.diff(lo) < 0)  # the Gaussian low end does recede here
+    assert np.all(np.diff(lo_star) >= -1e-9) and np.all(lo_star >= lo)
+    np.testing.assert_array_equal(hi, hi_b)
+    narrow = Prediction(0.0, 0.0, blr.posterior, psi, 4.0, 1.0)
+    moving = T[(T > 2.0) & (T < 50.0)]  # the paper's profile still drives the car on here
+    _, lo_n, _ = narrow.end_trajectories_m(moving, 1.96)
+    np.testing.assert_array_equal(lo_n, narrow.bound_m(moving, 1.96)[0])
+
+
+def test_calibration_scores_a_shaped_forecast_by_its_own_cdf():
+    """Forecasts whose errors follow the shape they carry: flat PIT and 95 % coverage, where
+    the Gaussian reading of the same runs is off; CRPS from the shape is the lower."""
+    rng = np.random.default_rng(4)
+    u_fit = _skewed(rng, 20000)
+    shape = ResidualShape.fit(
+        u_fit, np.full(u_fit.size, 10.0) + rng.uniform(0, 1e-3, u_fit.size), 1
+    )
+    runs = []
+    for k in range(100):
+        summary, log = _synthetic_run(rng, 5.0)
+        deciding = log["phase"] == "deciding"
+        # re-draw the means so that truth − mean = sd·u with u from the skewed law
+        truth_at = 10.0 * (log["time_s"] + 10.0)
+        log.loc[deciding, "pred_theta_mean_m"] = truth_at[deciding] - 5.0 * _skewed(
+            rng, int(deciding.sum())
+        )
+        gauss = (f"g-{k}", dict(summary), log.copy())
+        shaped = (f"s-{k}", {**summary, "residual_shape": shape.to_dict()}, log)
+        runs.append((gauss, shaped))
+    g = calibration_report(collect([r[0] for r in runs]))["all_plans"]
+    s = calibration_report(collect([r[1] for r in runs]))["all_plans"]
+    assert 0.93 <= s["coverage_95"]["coverage"] <= 0.97
+    assert 0.8 <= s["pit_ratio_min"] and s["pit_ratio_max"] <= 1.2
+    assert g["pit_ratio_min"] < 0.5 or g["pit_ratio_max"] > 1.5
+    assert s["crps_m"] < g["crps_m"]
+    refit = fit_shape(collect([r[1] for r in runs]), bins=1)
+    body = slice(LEVELS.index(0.1), LEVELS.index(0.9) + 1)  # sampling error grows in the tails
+    np.testing.assert_allclose(refit.quantiles[0][body], shape.quantiles[0][body], atol=0.15)
