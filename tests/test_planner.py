@@ -372,9 +372,30 @@ def test_a_solver_that_fails_on_a_feasible_problem_is_called_a_solver_failure(mo
 
     monkeypatch.setattr(planner, "_reference", broken)
     monkeypatch.setattr(planner, "_solver", broken)
+    # phase 1's point would still be flown (next test); here it fails its check too
+    monkeypatch.setattr(planner, "_from_feasible_point", lambda *a: None)
     plan = planner.solve(first_inputs(blr))
     assert not plan.ok and plan.failure == "solver", plan.status
     assert plan.status.startswith("solver failure: a feasible point exists")
+
+
+def test_when_every_solver_fails_the_phase_one_point_is_the_plan(monkeypatch):
+    """Both solvers raise on a feasible problem: the least-violation point of phase 1 holds
+    every row, so it is flown (feasible, not optimal) instead of giving up the mission."""
+    blr, _ = warm_regression(0)
+    planner = make_planner()
+
+    def broken(**kwargs):
+        raise RuntimeError("qpsol failed")
+
+    monkeypatch.setattr(planner, "_reference", broken)
+    monkeypatch.setattr(planner, "_solver", broken)
+    inputs = first_inputs(blr)
+    plan = planner.solve(inputs)
+    assert plan.ok and plan.status.startswith("phase-1 point, feasible, not optimal"), plan.status
+    check_plan(planner, inputs, plan)
+    # and it is the next warm start
+    assert planner._warm is not None and planner._warm_source == "phase1"
 
 
 def test_the_robust_plan_keeps_a_flyable_meeting_at_both_ends_of_the_bound():

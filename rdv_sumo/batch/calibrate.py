@@ -279,12 +279,20 @@ def fit_shape(fc: Forecasts, bins: int = 6) -> ResidualShape:
     return ResidualShape.fit(f["u"].to_numpy(float), f["horizon_s"].to_numpy(float), bins)
 
 
-def shape_toml(shape: ResidualShape) -> str:
-    """The registry line for a network's shape, as `networks/registry.toml` holds it."""
+def shape_toml(shape: ResidualShape, network: str) -> str:
+    """The network's `shape` table, as `networks/registry.toml` holds it."""
     d = shape.to_dict()
-    rows = ",\n    ".join("[" + ", ".join(f"{x:g}" for x in row) + "]" for row in d["quantiles"])
-    return (
-        f"shape = {{ samples = {d['samples']}, horizon_s = [{', '.join(f'{x:g}' for x in d['horizon_s'])}],\n"
-        f"  levels = [{', '.join(f'{x:g}' for x in d['levels'])}],\n"
-        f"  quantiles = [\n    {rows}] }}"
+
+    def floats(xs: Iterable[float]) -> str:
+        return "[" + ", ".join(f"{x:g}" for x in xs) + "]"
+
+    rows = ",\n    ".join(floats(row) for row in d["quantiles"])
+    return "\n".join(
+        [
+            f"[{network}.shape]",
+            f"samples = {d['samples']}",
+            f"horizon_s = {floats(d['horizon_s'])}",
+            f"levels = {floats(d['levels'])}",
+            f"quantiles = [\n    {rows},\n]",
+        ]
     )

@@ -95,8 +95,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         files.append(folder / "shape.json")
         with atomic_path(files[-1]) as tmp:
             tmp.write_text(json.dumps(shape.to_dict(), indent=2) + "\n")
+        network = next(read_runs(runs))[1].get("network") or "NETWORK"
         print(
-            f"# the residual shape, for the network's entry in networks/registry.toml:\n{shape_toml(shape)}"
+            "# the residual shape, for the network's entry in networks/registry.toml:\n"
+            + shape_toml(shape, network)
         )
     if not args.no_figures:
         from rdv_sumo.viz.calibration import pit_figure, reliability_figure

@@ -80,7 +80,7 @@ class Problem:
     """The NLP as CasADi functions of (z, p), shared by every solver built from it.
 
     rows: the constraint rows by name; lbg/ubg their bounds in that order; `evaluate` gives
-    the OUTPUTS."""
+    the OUTPUTS, `constraints` the rows g(z, p)."""
 
     nlp: dict
     params: Layout
@@ -89,6 +89,7 @@ class Problem:
     lbg: np.ndarray
     ubg: np.ndarray
     evaluate: ca.Function
+    constraints: ca.Function
 
     @property
     def abort_rows(self) -> np.ndarray:
@@ -255,7 +256,14 @@ def build_problem(
     }
     evaluate = ca.Function("evaluate", [z, p], [ca.vertcat(*(outputs[n] for n in OUTPUTS.names))])
     return Problem(
-        {"x": z, "p": p, "f": f, "g": g}, params, row_layout, decision, lbg, ubg, evaluate
+        {"x": z, "p": p, "f": f, "g": g},
+        params,
+        row_layout,
+        decision,
+        lbg,
+        ubg,
+        evaluate,
+        ca.Function("constraints", [z, p], [g]),
     )
 
 
@@ -313,8 +321,9 @@ class Feasibility:
         ubx: np.ndarray,
         lbg: np.ndarray,
         ubg: np.ndarray,
-    ) -> float:
-        """The least largest row violation found from `z0` (inf when the solver raises)."""
+    ) -> tuple[float, np.ndarray]:
+        """The least largest row violation found from `z0` (inf when the solver raises) and
+        the point of the decision variables that reached it."""
         n = self.n_rows
         lo = np.where(np.isfinite(lbg), lbg, -1e20)
         hi = np.where(np.isfinite(ubg), ubg, 1e20)
@@ -329,9 +338,9 @@ class Feasibility:
                 ubg=np.concatenate([np.full(n, np.inf), hi]),
             )
         except RuntimeError:
-            return float("inf")
-        slack = sol["x"].full().ravel()[self.n_z :]
-        return float(np.max(slack, initial=0.0))
+            return float("inf"), np.asarray(z0, dtype=float)
+        x = sol["x"].full().ravel()
+        return float(np.max(x[self.n_z :], initial=0.0)), x[: self.n_z]
 
 
 def build_feasibility(problem: Problem) -> Feasibility:

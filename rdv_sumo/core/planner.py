@@ -375,8 +375,10 @@ class RendezvousPlanner:
         """No attempt gave a feasible plan: tell an infeasible rendezvous from a failed solver.
 
         Infeasible means the phase-1 problem (least row violation) stays above the feasibility
-        tolerance from the warm start and from two cold starts; anything else is a solver
-        failure, and the plan's status says which.
+        tolerance from the warm start and from two cold starts.  Otherwise phase 1 has found a
+        feasible point: Ipopt starts once more from it, and if that fails too the feasible
+        point itself is the plan (every row holds; it is only not optimal).  Only when even
+        that point fails the check is it a solver failure; the plan's status says which.
         """
         t_start = time.perf_counter()
         if self._feasibility is None:
@@ -385,12 +387,21 @@ class RendezvousPlanner:
         starts += [self.initial_guess(inputs, committed, f) for f in (0.6, 0.3)]
         b = self._bounds[committed]
         p = bounds["p"]
-        violation = min(
-            self._feasibility.violation(np.asarray(z0, dtype=float).ravel(), p, *b[:4])
-            for z0 in starts
+        violation, z_feas = min(
+            (
+                self._feasibility.violation(np.asarray(z0, dtype=float).ravel(), p, *b[:4])
+                for z0 in starts
+            ),
+            key=lambda r: r[0],
         )
-        elapsed += time.perf_counter() - t_start
         last = plan.status if plan is not None else "every attempt raised"
+        if violation <= _FEAS_TOL:
+            rescued = self._from_feasible_point(z_feas, bounds, committed, inputs, last)
+            if rescued is not None:
+                return dataclasses.replace(
+                    rescued, solve_time_s=elapsed + time.perf_counter() - t_start
+                )
+        elapsed += time.perf_counter() - t_start
         if violation > _FEAS_TOL:
             failure, status = (
                 "infeasible",
@@ -413,6 +424,44 @@ class RendezvousPlanner:
             committed,
         )
         return dataclasses.replace(failed, failure=failure)
+
+    def _from_feasible_point(
+        self, z: np.ndarray, bounds: dict, committed: bool, inputs: PlanInputs, last: str
+    ) -> Plan | None:
+        """Ipopt from a phase-1 point, else that point itself: the first that passes every row
+        (None when neither does).  Kept as the next warm start."""
+        try:
+            sol = self._reference(**bounds, x0=z)
+            stats = self._reference.stats()
+            z_opt = sol["x"].full().ravel()
+            plan = self._plan_from("ipopt", z_opt, sol, stats, 0.0, committed, bounds)
+            if plan.ok:
+                self._warm = (z_opt, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
+                self._warm_committed, self._warm_time_s = committed, inputs.car_time_s
+                self._warm_source = "ipopt"
+                return dataclasses.replace(plan, status=f"ipopt from a phase-1 point ({last})")
+        except RuntimeError:
+            pass
+        g = self.problem.constraints(z, bounds["p"]).full().ravel()
+        lbx, ubx, lbg, ubg = self._bounds[committed][:4]
+        if not constraints_hold(z, g, dict(lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)):
+            return None
+        self._warm = (z, np.zeros_like(z), np.zeros(g.size))
+        self._warm_committed, self._warm_time_s, self._warm_source = (
+            committed,
+            inputs.car_time_s,
+            "phase1",
+        )
+        return plan_from_solution(
+            self.problem,
+            z,
+            bounds["p"],
+            True,
+            f"phase-1 point, feasible, not optimal ({last})",
+            0.0,
+            0,
+            committed,
+        )
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from the heuristic guess)."""
