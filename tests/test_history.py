@@ -59,6 +59,9 @@ CORRIDOR = {
     "uas.landing_m": [600.0, 150.0],
     "uas.abort_m": [600.0, 150.0],
     "history": {"kind": "file", "file": "corridor.parquet"},
+    # the corridor has no fitted network spread: the paper's model, whose variance needs none
+    "regression.model": "paper",
+    "planner.variance_weight": 1.0,
 }
 BUSY_PERIODS = [[0.0, 1800.0, 1800.0]]  # veh/h: cars stop behind left-turners
 SMALL = ["--probes", "3", "--probe-spacing", "90", "--no-progress"]
