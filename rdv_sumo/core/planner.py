@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, Protocol
 
 import casadi as ca
 import numpy as np
@@ -34,6 +34,48 @@ from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.core.variants import VARIANTS, PlannerKind, PlannerVariant
 
 SolverName = Literal["sqp", "ipopt"]
+
+# Exit reasons of a compiled sqpmethod (`Compiler.sqp_solver`), by the code in its lam_p[0].
+SQP_STATUS = {
+    1: "Solve_Succeeded",
+    2: "Maximum_Iterations_Exceeded",
+    3: "Search_Direction_Becomes_Too_Small",
+}
+
+
+class Compiler(Protocol):
+    """Makes compiled twins of CasADi functions: the same inputs, outputs and numbers, only
+    faster (`rdv_sumo.compiled.CachedCompiler`); None where it cannot (no C compiler)."""
+
+    def function(self, fn: ca.Function) -> ca.Function | None:
+        """`fn` compiled."""
+
+    def sqp_solver(self, solver: ca.Function) -> ca.Function | None:
+        """A sqpmethod solver compiled whole; its lam_p output carries [code, iterations]
+        (`SQP_STATUS`) instead of the parameters' multipliers."""
+
+
+class _Buffered:
+    """A CasADi function evaluated in place on fixed numpy arrays: no conversion per call."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.function = fn
+        self.inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._buffer, self._eval = fn.buffer()
+        for i, a in enumerate(self.inputs):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(self.outputs):
+            self._buffer.set_res(i, memoryview(a))
+
+    def __call__(self) -> None:
+        """Evaluate; RuntimeError when the function reports a failure."""
+        self._eval()
+        if self._buffer.ret() != 0:
+            raise RuntimeError(f"{self.function.name()} failed (return code {self._buffer.ret()})")
+
+    def stats(self) -> dict:
+        return self._buffer.stats()
 
 
 @dataclass(frozen=True)
@@ -142,9 +184,12 @@ class RendezvousPlanner:
         confidence_z: float = 1.96,
         spread: ProcessSpread | None = None,
         worst_case: str = "flyable",
+        compiler: Compiler | None = None,
     ) -> None:
         """`spread` (σ²_proc) and the noise scale of the inputs make the calibrated model;
-        `worst_case` is the risk check's reading, which the robust variant's rows follow."""
+        `worst_case` is the risk check's reading, which the robust variant's rows follow.
+        `compiler`, when given, compiles the fast solver and the plan's outputs (same
+        numbers, less time); without one, or where it cannot, they run interpreted."""
         self.config = config
         self.uas = uas
         self.path = path
@@ -167,6 +212,13 @@ class RendezvousPlanner:
             flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}
             for flag, b in self._bounds.items()
         }
+        # The fast path: the SQP and the plan's outputs on fixed buffers, compiled if possible.
+        fast = compiler.sqp_solver(self._solver) if compiler and config.solver == "sqp" else None
+        self.compiled = fast is not None
+        self._sqp_buffer = _Buffered(fast if fast is not None else self._solver)
+        evaluate = compiler.function(self.problem.evaluate) if compiler else None
+        self._evaluate = _Buffered(evaluate if evaluate is not None else self.problem.evaluate)
+        self._buffer_bounds: bool | None = None  # which bounds the SQP buffers hold
         self._feasibility: Feasibility | None = None  # phase 1, built at the first failure
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._warm_committed = False
@@ -313,22 +365,25 @@ class RendezvousPlanner:
         attempts.append(("ipopt", None))  # None: the heuristic guess, made only if needed
         elapsed, plan = 0.0, None
         for name, start in attempts:
-            solver = self._solver if name == "sqp" else self._reference
             t_start = time.perf_counter()
             if start is None:
                 start = {"x0": self.initial_guess(inputs, committed)}
             try:
-                sol = solver(**bounds, **start)
-                stats = solver.stats()
+                if name == "sqp":
+                    z, g, lam_x, lam_g, stats = self._solve_sqp(p, committed, start)
+                else:
+                    sol = self._reference(**bounds, **start)
+                    stats = self._reference.stats()
+                    z, g = sol["x"].full().ravel(), sol["g"].full().ravel()
+                    lam_x, lam_g = sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel()
             except RuntimeError:
                 # CasADi raises from deep inside on some failed QPs; that is a failed attempt.
                 elapsed += time.perf_counter() - t_start
                 continue
             elapsed += time.perf_counter() - t_start
-            z = sol["x"].full().ravel()
-            plan = self._plan_from(name, z, sol, stats, elapsed, committed, bounds)
+            plan = self._plan_from(name, z, g, stats, elapsed, committed, p)
             if plan.ok:
-                self._warm = (z, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
+                self._warm = (z, lam_x, lam_g)
                 self._warm_committed = committed
                 self._warm_time_s = inputs.car_time_s
                 self._warm_source = name
@@ -385,6 +440,7 @@ class RendezvousPlanner:
             elapsed,
             plan.iterations if plan is not None else 0,
             committed,
+            self.outputs(np.asarray(plan_z, dtype=float), p),
         )
         return dataclasses.replace(failed, failure=failure)
 
@@ -407,17 +463,52 @@ class RendezvousPlanner:
                 z[j] = max(z[j] - elapsed_s, self.config.dwell_time_s)
         return z
 
+    def _solve_sqp(
+        self, p: np.ndarray, committed: bool, start: dict
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """One SQP solve on the buffers: (z, g, λ_x, λ_g, stats); RuntimeError if it raises."""
+        fast = self._sqp_buffer
+        x0, p_in, lbx, ubx, lbg, ubg, lam_x0, lam_g0 = fast.inputs
+        if self._buffer_bounds is not committed:
+            for buf, value in zip((lbx, ubx, lbg, ubg), self._bounds[committed][:4], strict=True):
+                buf[:] = value
+            self._buffer_bounds = committed
+        x0[:] = start["x0"]
+        p_in[:] = p
+        lam_x0[:] = start.get("lam_x0", 0.0)
+        lam_g0[:] = start.get("lam_g0", 0.0)
+        fast()
+        x, _, g, lam_x, lam_g, lam_p = fast.outputs
+        if self.compiled:
+            code = int(lam_p[0])
+            stats = {
+                "success": code == 1,
+                "return_status": SQP_STATUS.get(code, "unknown"),
+                "iter_count": int(lam_p[1]),
+            }
+        else:
+            stats = fast.stats()
+        return x.copy(), g.copy(), lam_x.copy(), lam_g.copy(), stats
+
+    def outputs(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The OCP's `OUTPUTS` at (z, p), stacked (a fresh array)."""
+        ev = self._evaluate
+        ev.inputs[0][:] = z
+        ev.inputs[1][:] = p
+        ev()
+        return ev.outputs[0].copy()
+
     def _plan_from(
         self,
         name: str,
         z: np.ndarray,
-        sol: dict,
+        g: np.ndarray,
         stats: dict,
         elapsed: float,
         committed: bool,
-        bounds: dict,
+        p: np.ndarray,
     ) -> Plan:
-        x = np.concatenate([z, sol["g"].full().ravel()])
+        x = np.concatenate([z, g])
         lo, hi = self._bounds[committed][4:]
         # Trust no solver's word alone: the solution must satisfy every row (NaN fails too).
         ok = bool(stats.get("success", False)) and bool(np.all(x >= lo) and np.all(x <= hi))
@@ -425,12 +516,13 @@ class RendezvousPlanner:
         return plan_from_solution(
             self.problem,
             z,
-            bounds["p"],
+            p,
             ok,
             status,
             elapsed,
             int(stats.get("iter_count", 0)),
             committed,
+            self.outputs(z, p),
         )
 
 
@@ -459,10 +551,13 @@ def plan_from_solution(
     elapsed: float,
     iterations: int,
     committed: bool,
+    outputs: np.ndarray | None = None,
 ) -> Plan:
-    """A Plan from decision variables z and parameters p."""
-    # One stacked output: a single DM → numpy conversion is most of the cost of this call.
-    out = OUTPUTS.unpack(problem.evaluate(z, p).full().ravel())
+    """A Plan from decision variables z and parameters p (`outputs`: the problem's OUTPUTS at
+    them, when already evaluated)."""
+    if outputs is None:
+        outputs = problem.evaluate(z, p).full().ravel()
+    out = OUTPUTS.unpack(outputs)
     zs = problem.decision.unpack(z)
     arrays = [
         np.array(p[problem.params["x0"]]),

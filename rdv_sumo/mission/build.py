@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 
+from rdv_sumo.compiled import default_compiler
 from rdv_sumo.core.planner import RendezvousPlanner
 from rdv_sumo.core.profile import HistoricalProfile, LinearDecayProfile
 from rdv_sumo.core.regression import (
@@ -107,6 +108,7 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
         scenario.risk.confidence_z,
         spread_for_mission(scenario, world),
         scenario.risk.worst_case,
+        default_compiler(),
     )
     noise = (
         NoiseScale.prior(scenario.measurement.speed_noise_std_mps, reg.noise_prior_samples)
