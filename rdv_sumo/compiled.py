@@ -27,7 +27,17 @@ import casadi as ca
 from rdv_sumo.shipped import cache_dir
 
 # -O2 without -march: x86-64's baseline has no FMA, and contraction is switched off anyway.
-FLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+# The generated code keeps one static work memory per live caller, one by default: every
+# planner alive at the same time in a process (a benchmark keeps several) needs its own.
+MAX_CALLERS = 1024
+FLAGS = (
+    "-O2",
+    "-fPIC",
+    "-shared",
+    "-ffp-contract=off",
+    "-fno-fast-math",
+    f"-DCASADI_MAX_NUM_THREADS={MAX_CALLERS}",
+)
 COMPILE_TIMEOUT_S = 600.0
 
 # What the compiled sqpmethod writes into its (otherwise unused) lam_p output:

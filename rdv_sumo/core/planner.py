@@ -207,14 +207,23 @@ class RendezvousPlanner:
             else make_solver(self.problem, "ipopt", config.max_iterations)
         )
         self._bounds = {flag: self._make_bounds(flag) for flag in (False, True)}
+        params = self.problem.params
+        self._p_slices = {name: params[name] for name in params.names}
+        self._p_template = np.zeros(params.size)
+        self._p_template[self._p_slices["s_land"]] = uas.landing_m
+        self._p_template[self._p_slices["s_abort"]] = uas.abort_m
+        self._p_template[self._p_slices["w_var"]] = self._variance_weight
+        self._p_template[self._p_slices["w_t1"]] = config.decision_time_weight
         # The same bounds every solve: convert them to CasADi once, not on every call.
         self._bounds_dm = {
             flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}
             for flag, b in self._bounds.items()
         }
         # The fast path: the SQP and the plan's outputs on fixed buffers, compiled if possible.
-        fast = compiler.sqp_solver(self._solver) if compiler and config.solver == "sqp" else None
-        self.compiled = fast is not None
+        fast = (
+            compiler.sqp_solver(self._fused_sqp()) if compiler and config.solver == "sqp" else None
+        )
+        self.compiled = fast is not None  # then the call also gives the plan's OUTPUTS
         self._sqp_buffer = _Buffered(fast if fast is not None else self._solver)
         evaluate = compiler.function(self.problem.evaluate) if compiler else None
         self._evaluate = _Buffered(evaluate if evaluate is not None else self.problem.evaluate)
@@ -244,24 +253,21 @@ class RendezvousPlanner:
 
     # -- parameters -------------------------------------------------------------------------
     def parameters(self, inputs: PlanInputs) -> np.ndarray:
-        """The parameter vector p of the OCP for these inputs."""
-        post = inputs.posterior
-        return self.problem.params.pack(
-            x0=inputs.uas_xy_m,
-            e_avail=inputs.energy_available_J,
-            theta0=inputs.theta0_m,
-            car_t0=inputs.car_time_s,
-            psi0=self.psi.cumulative(inputs.car_time_s)[0],
-            mu=post.mean,
-            sigma=post.cov,
-            s_land=self.uas.landing_m,
-            s_abort=self.uas.abort_m,
-            rdv_offset=inputs.rendezvous_offset_m,
-            w_var=self._variance_weight,
-            w_t1=self.config.decision_time_weight,
-            var0=inputs.theta0_var_m2,
-            var_scale=inputs.parameter_var_scale,
-        )
+        """The parameter vector p of the OCP for these inputs (`param_layout`'s blocks; those
+        that never change between solves are filled once, in `_p_template`)."""
+        post, sl = inputs.posterior, self._p_slices
+        p = self._p_template.copy()
+        p[sl["x0"]] = inputs.uas_xy_m
+        p[sl["e_avail"]] = inputs.energy_available_J
+        p[sl["theta0"]] = inputs.theta0_m
+        p[sl["car_t0"]] = inputs.car_time_s
+        p[sl["psi0"]] = self.psi.cumulative(inputs.car_time_s)[0]
+        p[sl["mu"]] = post.mean
+        p[sl["sigma"]] = post.cov.ravel()
+        p[sl["rdv_offset"]] = inputs.rendezvous_offset_m
+        p[sl["var0"]] = inputs.theta0_var_m2
+        p[sl["var_scale"]] = inputs.parameter_var_scale
+        return p
 
     def bounds(self, committed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Box bounds on z and constraint bounds; commit mode pins t₁ = 0, v₁ = 0."""
@@ -348,7 +354,6 @@ class RendezvousPlanner:
         if none is, the returned plan has ok=False and the caller must not fly it.
         """
         p = self.parameters(inputs)
-        bounds = dict(p=p, **self._bounds_dm[committed])
         have_warm = warm and self._warm is not None and self._warm_committed == committed
         attempts: list[tuple[str, dict | None]] = []
         if have_warm:
@@ -369,10 +374,11 @@ class RendezvousPlanner:
             if start is None:
                 start = {"x0": self.initial_guess(inputs, committed)}
             try:
+                out = None
                 if name == "sqp":
-                    z, g, lam_x, lam_g, stats = self._solve_sqp(p, committed, start)
+                    z, g, lam_x, lam_g, stats, out = self._solve_sqp(p, committed, start)
                 else:
-                    sol = self._reference(**bounds, **start)
+                    sol = self._reference(p=p, **self._bounds_dm[committed], **start)
                     stats = self._reference.stats()
                     z, g = sol["x"].full().ravel(), sol["g"].full().ravel()
                     lam_x, lam_g = sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel()
@@ -381,7 +387,7 @@ class RendezvousPlanner:
                 elapsed += time.perf_counter() - t_start
                 continue
             elapsed += time.perf_counter() - t_start
-            plan = self._plan_from(name, z, g, stats, elapsed, committed, p)
+            plan = self._plan_from(name, z, g, stats, elapsed, committed, p, out)
             if plan.ok:
                 self._warm = (z, lam_x, lam_g)
                 self._warm_committed = committed
@@ -389,7 +395,7 @@ class RendezvousPlanner:
                 self._warm_source = name
                 break
         if plan is None or not plan.ok:
-            plan = self._failed(plan, inputs, committed, elapsed, bounds, attempts)
+            plan = self._failed(plan, inputs, committed, elapsed, p, attempts)
         return plan
 
     def _failed(
@@ -398,7 +404,7 @@ class RendezvousPlanner:
         inputs: PlanInputs,
         committed: bool,
         elapsed: float,
-        bounds: dict,
+        p: np.ndarray,
         attempts: list[tuple[str, dict | None]],
     ) -> Plan:
         """No attempt gave a feasible plan: tell an infeasible rendezvous from a failed solver.
@@ -413,7 +419,6 @@ class RendezvousPlanner:
         starts = [a[1]["x0"] for a in attempts if a[1] is not None][:1]  # the warm start
         starts += [self.initial_guess(inputs, committed, f) for f in (0.6, 0.3)]
         b = self._bounds[committed]
-        p = bounds["p"]
         violation = min(
             self._feasibility.violation(np.asarray(z0, dtype=float).ravel(), p, *b[:4])
             for z0 in starts
@@ -463,10 +468,19 @@ class RendezvousPlanner:
                 z[j] = max(z[j] - elapsed_s, self.config.dwell_time_s)
         return z
 
+    def _fused_sqp(self) -> ca.Function:
+        """The SQP and the plan's OUTPUTS at its solution as one function (compiled as one)."""
+        s = self._solver
+        args = [ca.MX.sym(s.name_in(i), s.sparsity_in(i)) for i in range(s.n_in())]
+        res = s.call(args)
+        outputs = self.problem.evaluate(res[0], args[1])
+        return ca.Function(s.name(), args, [*res, outputs], s.name_in(), [*s.name_out(), "outputs"])
+
     def _solve_sqp(
         self, p: np.ndarray, committed: bool, start: dict
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        """One SQP solve on the buffers: (z, g, λ_x, λ_g, stats); RuntimeError if it raises."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict, np.ndarray | None]:
+        """One SQP solve on the buffers: (z, g, λ_x, λ_g, stats, the plan's OUTPUTS if the
+        call gave them); RuntimeError if it raises."""
         fast = self._sqp_buffer
         x0, p_in, lbx, ubx, lbg, ubg, lam_x0, lam_g0 = fast.inputs
         if self._buffer_bounds is not committed:
@@ -478,7 +492,7 @@ class RendezvousPlanner:
         lam_x0[:] = start.get("lam_x0", 0.0)
         lam_g0[:] = start.get("lam_g0", 0.0)
         fast()
-        x, _, g, lam_x, lam_g, lam_p = fast.outputs
+        x, _, g, lam_x, lam_g, lam_p, *outputs = fast.outputs
         if self.compiled:
             code = int(lam_p[0])
             stats = {
@@ -488,7 +502,8 @@ class RendezvousPlanner:
             }
         else:
             stats = fast.stats()
-        return x.copy(), g.copy(), lam_x.copy(), lam_g.copy(), stats
+        out = outputs[0].copy() if outputs else None
+        return x.copy(), g.copy(), lam_x.copy(), lam_g.copy(), stats, out
 
     def outputs(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
         """The OCP's `OUTPUTS` at (z, p), stacked (a fresh array)."""
@@ -507,11 +522,12 @@ class RendezvousPlanner:
         elapsed: float,
         committed: bool,
         p: np.ndarray,
+        outputs: np.ndarray | None = None,
     ) -> Plan:
         x = np.concatenate([z, g])
         lo, hi = self._bounds[committed][4:]
         # Trust no solver's word alone: the solution must satisfy every row (NaN fails too).
-        ok = bool(stats.get("success", False)) and bool(np.all(x >= lo) and np.all(x <= hi))
+        ok = bool(stats.get("success", False)) and bool(((x >= lo) & (x <= hi)).all())
         status = f"{name}:{stats.get('return_status', '')}"
         return plan_from_solution(
             self.problem,
@@ -522,7 +538,7 @@ class RendezvousPlanner:
             elapsed,
             int(stats.get("iter_count", 0)),
             committed,
-            self.outputs(z, p),
+            self.outputs(z, p) if outputs is None else outputs,
         )
 
 

@@ -215,13 +215,19 @@ class ClosedFormPsi:
 
     basis: Basis
     profile: LinearDecayProfile
+    _at_start: np.ndarray = field(init=False, repr=False)  # φ(h₀) if s = 0, else F(h₀)
+
+    def __post_init__(self) -> None:
+        s, h0 = self.profile.slope, self.profile.initial_speed_mps
+        start = self.basis.phi(h0) if s == 0.0 else self.basis.antiderivative(h0)
+        object.__setattr__(self, "_at_start", start)
 
     def cumulative(self, t_s: np.ndarray | float) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         s, h0 = self.profile.slope, self.profile.initial_speed_mps
         if s == 0.0:
-            return t[:, None] * self.basis.phi(h0)
-        return (self.basis.antiderivative(h0 + s * t) - self.basis.antiderivative(h0)) / s
+            return t[:, None] * self._at_start
+        return (self.basis.antiderivative(h0 + s * t) - self._at_start) / s
 
     def cumulative_ca(self, t: ca.SX) -> ca.SX:
         s, h0 = self.profile.slope, self.profile.initial_speed_mps
