@@ -1,8 +1,13 @@
-"""Planner solve time: built once and warm-started vs rebuilt for every solve (as the paper's
-code does), over the same sequence of problems recorded from paper-scenario missions.
+"""Planner solve time: built once, compiled and warm-started vs rebuilt for every solve (as the
+paper's code does), over the same sequences of problems recorded from missions on the paper's
+road and on Berlin-Adlershof (SUMO).
 
 Both are timed side by side in one run, problem by problem, so machine noise hits both alike.
-The last line printed is one JSON object with the figures.
+The rebuilt baseline writes the model and creates an Ipopt solver anew (the same options,
+interpreted, never compiled) and solves from the heuristic guess; where Ipopt fails from there
+it retries from its own previous solution, as any receding-horizon loop would.  The compile
+time of each problem shape (from an empty cache) is reported beside the solve times.  The last
+line printed is one JSON object with the figures.
 
     python benchmarks/planner.py [--seeds 3]
 """
@@ -12,12 +17,15 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from rdv_sumo.compiled import CachedCompiler
 from rdv_sumo.core.planner import (
+    Plan,
     PlanInputs,
     RendezvousPlanner,
     constraints_hold,
@@ -28,6 +36,7 @@ from rdv_sumo.mission.build import build_mission, load_profile, make_world
 from rdv_sumo.mission.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
+GROUPS = {"paper": ("paper_low_risk", "paper_high_risk"), "berlin": ("berlin_adlershof",)}
 
 
 def record_problems(scenario_file: Path, seed: int) -> tuple[list[PlanInputs], object]:
@@ -52,43 +61,75 @@ def record_problems(scenario_file: Path, seed: int) -> tuple[list[PlanInputs], o
     return recorded, mission
 
 
-def rebuilt_solve(planner: RendezvousPlanner, inputs: PlanInputs):
-    """The paper's way: write the model and create the solver anew, solve cold with Ipopt."""
+def rebuilt_solve(
+    planner: RendezvousPlanner, inputs: PlanInputs, previous: tuple[np.ndarray, float] | None
+) -> Plan:
+    """The paper's way: write the model and create the solver anew, solve with Ipopt from the
+    heuristic guess; if that fails, from `previous` (z, car clock) shifted to now."""
     problem = planner.build()
     solver = make_solver(problem, "ipopt", planner.config.max_iterations)
     p = planner.parameters(inputs)
     lbx, ubx, lbg, ubg = planner.bounds(False)
     bounds = dict(p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-    sol = solver(x0=planner.initial_guess(inputs), **bounds)
-    z, g = np.array(sol["x"]).ravel(), np.array(sol["g"]).ravel()
-    ok = bool(solver.stats()["success"]) and constraints_hold(z, g, bounds, 1e-6)
+    starts = [planner.initial_guess(inputs)]
+    if previous is not None:
+        z = previous[0].copy()
+        k = problem.decision.index("t", 0)
+        z[k] = max(z[k] - (inputs.car_time_s - previous[1]), planner.config.dwell_time_s)
+        starts.append(z)
+    for x0 in starts:
+        sol = solver(x0=x0, **bounds)
+        z, g = np.array(sol["x"]).ravel(), np.array(sol["g"]).ravel()
+        ok = bool(solver.stats()["success"]) and constraints_hold(z, g, bounds, 1e-6)
+        if ok:
+            break
     return plan_from_solution(problem, z, p, ok, "rebuild", 0.0, 0, False)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seeds", type=int, default=3, help="missions per paper scenario")
-    args = ap.parse_args()
+def compile_time_s(planner: RendezvousPlanner) -> float:
+    """Seconds to compile this planner's problem from an empty cache (0 without a compiler)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        compiler = CachedCompiler(Path(tmp))
+        RendezvousPlanner(
+            planner.config,
+            planner.uas,
+            planner.path,
+            planner.psi,
+            planner.dim,
+            planner.confidence_z,
+            planner.spread,
+            planner.worst_case,
+            compiler,
+        )
+        return compiler.compile_s
 
+
+def run_group(scenarios: tuple[str, ...], seeds: int) -> dict:
+    """Warm and rebuilt solves over the problems of `seeds` missions of each scenario."""
     warm_ms: list[float] = []
     rebuild_ms: list[float] = []
-    fast_path = 0
-    same_decision = 0
-    objective_gap = []
-    total = 0
-    for name in ("paper_low_risk", "paper_high_risk"):
-        for seed in range(args.seeds):
+    fast_path = same_decision = total = 0
+    objective_gap: list[float] = []
+    compiled, compile_s = True, []
+    for name in scenarios:
+        for seed in range(seeds):
             problems, mission = record_problems(ROOT / "scenarios" / f"{name}.toml", seed)
             planner = mission.planner
+            compiled &= planner.compiled
+            if seed == 0:
+                compile_s.append(compile_time_s(planner))
             planner.reset()
             eps = planner.config.decision_time_s
+            previous: tuple[np.ndarray, float] | None = None
             for inputs in problems:
                 t0 = time.perf_counter()
                 warm = planner.solve(inputs)
                 warm_ms.append((time.perf_counter() - t0) * 1e3)
                 t0 = time.perf_counter()
-                cold = rebuilt_solve(planner, inputs)
+                cold = rebuilt_solve(planner, inputs, previous)
                 rebuild_ms.append((time.perf_counter() - t0) * 1e3)
+                if cold.ok:
+                    previous = (cold.decision_z, inputs.car_time_s)
                 total += 1
                 fast_path += warm.status.startswith("sqp:")
                 if warm.ok and cold.ok:
@@ -98,25 +139,59 @@ def main() -> None:
                 same_decision += (warm.ok == cold.ok) and (
                     not warm.ok or (warm.decision_time_s <= eps) == (cold.decision_time_s <= eps)
                 )
-    warm_med = statistics.median(warm_ms)
-    rebuild_med = statistics.median(rebuild_ms)
-    figures = {
+    warm_med, rebuild_med = statistics.median(warm_ms), statistics.median(rebuild_ms)
+    return {
         "problems": total,
+        "missions": len(scenarios) * seeds,
+        "compiled": compiled,
+        "compile_s": round(max(compile_s), 2),
         "warm_median_ms": round(warm_med, 4),
         "warm_p90_ms": round(float(np.percentile(warm_ms, 90)), 4),
         "rebuild_median_ms": round(rebuild_med, 4),
         "ratio": round(rebuild_med / warm_med, 2),
         "warm_fast_path_share": round(fast_path / total, 3),
-        "identical_decisions": same_decision == total,
+        "identical_decisions": same_decision,
         "max_relative_objective_gap": float(f"{max(objective_gap):.3g}") if objective_gap else None,
     }
-    print(f"{total} OCP solves from {2 * args.seeds} paper missions")
-    print(
-        f"warm (built once):   median {warm_med:.3f} ms, p90 {figures['warm_p90_ms']:.3f} ms, "
-        f"fast path on {100 * fast_path / total:.0f} %"
-    )
-    print(f"rebuilt every solve: median {rebuild_med:.3f} ms")
-    print(f"ratio {figures['ratio']:.1f}x; decisions identical on {same_decision}/{total} problems")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seeds", type=int, default=3, help="missions per scenario")
+    args = ap.parse_args()
+    groups = {g: run_group(names, args.seeds) for g, names in GROUPS.items()}
+    for g, r in groups.items():
+        print(
+            f"{g}: {r['problems']} solves from {r['missions']} missions; "
+            f"warm (built once{', compiled' if r['compiled'] else ''}): median "
+            f"{r['warm_median_ms']:.3f} ms, p90 {r['warm_p90_ms']:.3f} ms, fast path on "
+            f"{100 * r['warm_fast_path_share']:.0f} %; rebuilt every solve: median "
+            f"{r['rebuild_median_ms']:.3f} ms; ratio {r['ratio']:.1f}x; decisions identical on "
+            f"{r['identical_decisions']}/{r['problems']}; compile {r['compile_s']:.2f} s"
+        )
+    problems = sum(r["problems"] for r in groups.values())
+    figures = {
+        "problems": problems,
+        "ratio": min(r["ratio"] for r in groups.values()),
+        "ratio_paper": groups["paper"]["ratio"],
+        "ratio_berlin": groups["berlin"]["ratio"],
+        "warm_median_ms": max(r["warm_median_ms"] for r in groups.values()),
+        "warm_median_ms_paper": groups["paper"]["warm_median_ms"],
+        "warm_median_ms_berlin": groups["berlin"]["warm_median_ms"],
+        "warm_fast_path_share": round(
+            sum(r["warm_fast_path_share"] * r["problems"] for r in groups.values()) / problems, 3
+        ),
+        "identical_decisions": all(
+            r["identical_decisions"] == r["problems"] for r in groups.values()
+        ),
+        "identical_decisions_count": sum(r["identical_decisions"] for r in groups.values()),
+        "compiled": all(r["compiled"] for r in groups.values()),
+        "compile_s_paper": groups["paper"]["compile_s"],
+        "compile_s_berlin": groups["berlin"]["compile_s"],
+        "max_relative_objective_gap": max(
+            (r["max_relative_objective_gap"] or 0.0) for r in groups.values()
+        ),
+    }
     print(json.dumps(figures))
 
 

@@ -291,7 +291,24 @@ class QuadraturePsi:
         h_start = np.where(before, h[0], h[k])
         return base + self._segment_integral(h_start, h_start + slope * dt, dt)
 
+    def _at_scalar(self, t: float) -> np.ndarray:
+        """`_at` for one time, in scalar arithmetic (the same operations, the same numbers)."""
+        grid, h, n = self.t_grid_s, self._h, len(self.t_grid_s)
+        if t < grid[0]:
+            k, start, slope, h_start = 0, grid[0], 0.0, h[0]
+        elif t > grid[-1]:
+            k, start, slope, h_start = n - 1, grid[n - 1], 0.0, h[n - 1]
+        else:
+            k = min(max(int(np.searchsorted(grid, t, side="right")) - 1, 0), n - 2)
+            start, h_start = grid[k], h[k]
+            slope = (h[k + 1] - h[k]) / (grid[k + 1] - grid[k])
+        dt = np.array([t - start])
+        h0 = np.array([h_start])
+        return self._cum[k][None, :] + self._segment_integral(h0, h0 + slope * dt, dt)
+
     def cumulative(self, t_s: np.ndarray | float) -> np.ndarray:
+        if isinstance(t_s, float | int):
+            return self._at_scalar(float(t_s))
         return self._at(np.atleast_1d(np.asarray(t_s, dtype=float)), self._cum)
 
     def cumulative_ca(self, t: ca.SX) -> ca.SX:
