@@ -129,12 +129,41 @@ def meeting_energy_J(
     p(θ(T)) + offset at some T (straight, within v_max, leg 2 at least t_c), then fly to S_L
     within t_max (leg 3 at least t_c, at the most economical speed its time allows); inf when
     no T works.  θ(T) takes horizons T (s) from now."""
+    return float(
+        meeting_energies_J(
+            x1_m,
+            t1_s,
+            lambda T: np.asarray(theta_at(T))[None, :],
+            1,
+            offset_m,
+            path,
+            uas,
+            horizon_s,
+            dwell_s,
+        )[0]
+    )
+
+
+def meeting_energies_J(
+    x1_m: np.ndarray,
+    t1_s: float,
+    thetas_at: Callable[[np.ndarray], np.ndarray],
+    count: int,
+    offset_m: np.ndarray,
+    path: Path,
+    uas: UASConfig,
+    horizon_s: float,
+    dwell_s: float,
+) -> np.ndarray:
+    """`meeting_energy_J` for `count` car trajectories at once, (count,) J: `thetas_at(T)`
+    gives θ (m) of every trajectory at horizons T (s), shape (count, len(T)).  They share the
+    coarse grid; each is refined around its own best, and every cost is one array pass."""
     m, alpha, vmax = uas.segment_masses_kg, uas.hover_coeff_W_per_kg, uas.max_speed_mps
     land = np.asarray(uas.landing_m, dtype=float)
     econ = economical_speed_mps(alpha, vmax)
 
-    def cost(T: np.ndarray) -> np.ndarray:
-        pos = path.position(theta_at(T)) + offset_m
+    def cost(T: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        pos = path.position(theta) + offset_m
         tau2 = T - t1_s
         d2 = np.linalg.norm(pos - x1_m, axis=-1)
         d3 = np.linalg.norm(land - pos, axis=-1)
@@ -147,21 +176,33 @@ def meeting_energy_J(
         ) + straight_leg_energy_from_sq_J(d3**2, t3, m[2], alpha)
         return np.where(ok, e, np.inf)
 
+    best = np.full(count, np.inf)
     first, last = t1_s + dwell_s, horizon_s - dwell_s
     if last < first:
-        return float("inf")
+        return best
     # Fine where meetings are cheap (soon after the PNR), sparse out to the horizon.
     near = min(last, first + _NEAR_S)
     coarse = np.unique(
         np.concatenate([np.arange(first, near, _COARSE_S), np.arange(near, last, _FAR_S), [last]])
     )
-    c = cost(coarse)
-    k = int(np.argmin(c))
-    if not np.isfinite(c[k]):
-        return float("inf")
-    step = _COARSE_S if coarse[k] < near else _FAR_S
-    fine = np.arange(max(first, coarse[k] - step), min(last, coarse[k] + step), _FINE_S)
-    return float(min(c[k], cost(fine).min(initial=np.inf)))
+    c = cost(coarse, thetas_at(coarse))
+    ks = np.argmin(c, axis=1)
+    fine_T, fine_theta, which = [], [], []
+    for w, k in enumerate(ks):
+        if not np.isfinite(c[w, k]):
+            continue
+        best[w] = c[w, k]
+        step = _COARSE_S if coarse[k] < near else _FAR_S
+        fine = np.arange(max(first, coarse[k] - step), min(last, coarse[k] + step), _FINE_S)
+        fine_T.append(fine)
+        fine_theta.append(thetas_at(fine)[w])
+        which.append(np.full(fine.size, w))
+    if fine_T:
+        c_fine = cost(np.concatenate(fine_T), np.concatenate(fine_theta))
+        owner = np.concatenate(which)
+        for w in set(owner.tolist()):
+            best[w] = min(best[w], c_fine[owner == w].min())
+    return best
 
 
 def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> WorstCase:
@@ -189,21 +230,19 @@ def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> Wo
             memo["last"] = (T, (mean, mean - z * sd, mean + z * sd))
         return memo["last"][1]
 
-    def along(which: int) -> Callable[[np.ndarray], np.ndarray]:
-        return lambda T: trajectories(T)[which]
-
     costs = [
-        meeting_energy_J(
+        float(e)
+        for e in meeting_energies_J(
             x1,
             t1,
-            along(w),
+            lambda T: np.stack(trajectories(T)),
+            3,
             plan.rendezvous_offset_m,
             ctx.path,
             ctx.uas,
             ctx.horizon_s,
             ctx.dwell_time_s,
         )
-        for w in (0, 1, 2)
     ]
     if plan.recourse_s.size == 4:  # the robust plan's own recourse: exact where the grid is not
         for k, which in ((1, 1), (2, 2)):
