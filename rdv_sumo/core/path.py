@@ -93,7 +93,10 @@ class PolylinePath:
         return self._s
 
     def _segment(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        idx = np.clip(np.searchsorted(self._s, theta, side="right") - 1, 0, len(self._s) - 2)
+        # minimum(maximum()) is np.clip without its per-call checks: the same indices
+        idx = np.minimum(
+            np.maximum(np.searchsorted(self._s, theta, side="right") - 1, 0), len(self._s) - 2
+        )
         return idx, theta - self._s[idx]
 
     def position(self, theta_m: np.ndarray | float) -> np.ndarray:

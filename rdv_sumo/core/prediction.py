@@ -12,6 +12,7 @@ fitted on held-out probe traces).  The planner writes the same formula in CasADi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -35,7 +36,7 @@ class Prediction:
     def mean_var(self, horizon_s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Mean (m) and variance (m²) of θ_d(t₀ + T) for each horizon T (s)."""
         T = np.atleast_1d(np.asarray(horizon_s, dtype=float))
-        psi = self.psi.cumulative(self.car_time_s + T) - self.psi.cumulative(self.car_time_s)
+        psi = self.psi.cumulative(self.car_time_s + T) - self._psi_now
         mean = self.theta0_m + psi @ self.posterior.mean
         var = (
             self.parameter_var_scale * np.einsum("ij,jk,ik->i", psi, self.posterior.cov, psi)
@@ -43,6 +44,11 @@ class Prediction:
             + self.spread.var_m2(T)
         )
         return mean, np.maximum(var, 0.0)
+
+    @cached_property
+    def _psi_now(self) -> np.ndarray:
+        """Ψ(t_c), shared by every horizon asked of this prediction."""
+        return self.psi.cumulative(self.car_time_s)
 
     def bound_m(self, horizon_s: np.ndarray | float, z: float) -> tuple[np.ndarray, np.ndarray]:
         """θ at mean ∓ z·sd at each horizon (m): the two ends of the confidence bound."""

@@ -278,7 +278,7 @@ class QuadraturePsi:
 
     def _at(self, t: np.ndarray, cum: np.ndarray) -> np.ndarray:
         grid, h = self.t_grid_s, self._h
-        k = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, len(grid) - 2)
+        k = np.minimum(np.maximum(np.searchsorted(grid, t, side="right") - 1, 0), len(grid) - 2)
         before = t < grid[0]
         after = t > grid[-1]
         k = np.where(after, len(grid) - 1, k)

@@ -165,11 +165,14 @@ def meeting_energies_J(
     def cost(T: np.ndarray, theta: np.ndarray) -> np.ndarray:
         pos = path.position(theta) + offset_m
         tau2 = T - t1_s
-        d2 = np.linalg.norm(pos - x1_m, axis=-1)
-        d3 = np.linalg.norm(land - pos, axis=-1)
+        # ‖·‖ and clip written out (np.linalg.norm and np.clip compute exactly these, after
+        # checks that cost more than the arithmetic on arrays this small)
+        a, b = pos - x1_m, land - pos
+        d2 = np.sqrt(np.add.reduce(a * a, axis=-1))
+        d3 = np.sqrt(np.add.reduce(b * b, axis=-1))
         t3_lo = np.maximum(dwell_s, d3 / vmax)
         t3_hi = horizon_s - T
-        t3 = np.clip(d3 / econ, t3_lo, np.maximum(t3_hi, t3_lo))
+        t3 = np.minimum(np.maximum(d3 / econ, t3_lo), np.maximum(t3_hi, t3_lo))
         ok = (tau2 >= dwell_s - 1e-9) & (d2 <= vmax * tau2 * (1 + 1e-9)) & (t3_lo <= t3_hi)
         e = straight_leg_energy_from_sq_J(
             d2**2, np.maximum(tau2, 1e-9), m[1], alpha

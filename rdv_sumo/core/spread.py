@@ -91,6 +91,8 @@ class ProcessSpread:
 
     def var_m2(self, horizon_s: np.ndarray | float) -> np.ndarray:
         """σ²_proc(T) (m²) for horizons T ≥ 0 (s)."""
+        if self.is_zero:  # what the formula gives with q = 0, without evaluating it
+            return np.zeros(np.shape(horizon_s))
         return self._formula(np.maximum(np.asarray(horizon_s, dtype=float), 0.0), np.exp)
 
     def var_ca(self, horizon: Any) -> Any:
