@@ -194,6 +194,7 @@ def predict_position(
 # Gauss–Legendre on each table segment: exact for polynomial bases up to degree 15 along a
 # piecewise-linear profile, and to machine precision for Fourier features of sane lengthscales.
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
+_GL_U = 0.5 * (_GL_X + 1.0)  # the nodes on [0, 1]
 
 
 class Psi(Protocol):
@@ -252,6 +253,7 @@ class QuadraturePsi:
     t_grid_s: np.ndarray
     _cum: np.ndarray = field(init=False, repr=False)
     _h: np.ndarray = field(init=False, repr=False)
+    _slope: np.ndarray = field(init=False, repr=False)  # dh/dt on each grid segment
     _spline: ca.Function = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -261,6 +263,7 @@ class QuadraturePsi:
         h = np.asarray(self.profile.mean(t), dtype=float)
         object.__setattr__(self, "t_grid_s", t)
         object.__setattr__(self, "_h", h)
+        object.__setattr__(self, "_slope", (h[1:] - h[:-1]) / (t[1:] - t[:-1]))
         seg = self._segment_integral(h[:-1], h[1:], np.diff(t))
         cum = np.vstack([np.zeros((1, self.basis.dim)), np.cumsum(seg, axis=0)])
         # Re-origin so that Ψ(0) = 0 even if the grid starts before t = 0.
@@ -271,8 +274,7 @@ class QuadraturePsi:
 
     def _segment_integral(self, h0: np.ndarray, h1: np.ndarray, dt: np.ndarray) -> np.ndarray:
         """∫ φ over segments where h goes linearly from h0 to h1 in dt, shape (n, dim)."""
-        u = 0.5 * (_GL_X + 1.0)  # nodes on [0, 1]
-        hq = h0[:, None] + (h1 - h0)[:, None] * u  # (n, q)
+        hq = h0[:, None] + (h1 - h0)[:, None] * _GL_U  # (n, q)
         phi = self.basis.phi(hq.ravel()).reshape(*hq.shape, self.basis.dim)
         return 0.5 * dt[:, None] * np.einsum("q,nqd->nd", _GL_W, phi)
 
@@ -287,7 +289,7 @@ class QuadraturePsi:
         dt = t - start
         # inside a segment h is linear; outside the grid it is held at the end value
         kk = np.minimum(k, len(grid) - 2)
-        slope = np.where(before | after, 0.0, (h[kk + 1] - h[kk]) / (grid[kk + 1] - grid[kk]))
+        slope = np.where(before | after, 0.0, self._slope[kk])
         h_start = np.where(before, h[0], h[k])
         return base + self._segment_integral(h_start, h_start + slope * dt, dt)
 
@@ -301,7 +303,7 @@ class QuadraturePsi:
         else:
             k = min(max(int(np.searchsorted(grid, t, side="right")) - 1, 0), n - 2)
             start, h_start = grid[k], h[k]
-            slope = (h[k + 1] - h[k]) / (grid[k + 1] - grid[k])
+            slope = self._slope[k]
         dt = np.array([t - start])
         h0 = np.array([h_start])
         return self._cum[k][None, :] + self._segment_integral(h0, h0 + slope * dt, dt)
