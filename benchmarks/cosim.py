@@ -1,9 +1,11 @@
 """Co-simulation cost: bare SUMO stepping vs a full mission step, Berlin-Adlershof with traffic.
 
 One run of missions; inside it, every `simulationStep` of SUMO is timed (bare SUMO) and so is
-every whole mission step (SUMO + adapter + regression + planner + UAS), on the same traffic
-states.  Medians are over the steps in which the planner runs (before the parcel is dropped).
-The last line printed is one JSON object with the figures.
+every whole mission step (SUMO + adapter + regression + planner + risk check + UAS), on the same
+traffic states.  Medians are over the steps in which the planner runs (before the parcel is
+dropped); the planner's solves are counted per step (each planning step must make exactly one).
+`overhead_ms` is the median mission step minus the median bare step.  The last line printed is
+one JSON object with the figures.
 
     python benchmarks/cosim.py [--seeds 3]
 """
@@ -38,13 +40,21 @@ class _TimedSim:
         return getattr(self._sim, name)
 
 
-def timed_mission(scenario, seed: int) -> tuple[list[float], list[float]]:
-    """(bare SUMO step times, whole mission step times) of one mission's planning steps, s."""
+def timed_mission(scenario, seed: int) -> tuple[list[float], list[float], list[int]]:
+    """(bare SUMO step time, whole mission step time (s), planner solves) of each of one
+    mission's steps after the warm-up."""
     world = make_world(scenario, seed)
     mission = build_mission(scenario, world, load_profile(scenario, world))
+    solves: list[int] = []
+    solve = mission.planner.solve
+
+    def counted(*args, **kwargs):
+        solves[-1] += 1
+        return solve(*args, **kwargs)
+
+    mission.planner.solve = counted  # type: ignore[method-assign]
     bare: list[float] = []
     marks: list[float] = []
-    phases: list[str] = []
     reset, step = world.reset, world.step
 
     def timed_reset():
@@ -56,19 +66,27 @@ def timed_mission(scenario, seed: int) -> tuple[list[float], list[float]]:
         marks.append(time.perf_counter())
         return step()
 
-    world.reset, world.step = timed_reset, timed_step
+    solves.append(0)  # the solves of the step before the first world.step()
+    _mark = timed_step
+
+    def timed_step_counting():
+        out = _mark()
+        solves.append(0)
+        return out
+
+    world.reset, world.step = timed_reset, timed_step_counting
     try:
         result = mission.run()
     finally:
         world.close()
     warm = scenario.mission.warmup_steps
     bare_mission = bare[warm:]  # the warm-up steps are SUMO only
+    # whole[i]: from the world step after log row i to the one after row i + 1, i.e. SUMO's
+    # step bare_mission[i] and all of row i + 1's work, whose solves are solves[warm + i + 1]
+    # (solves[j] counts those made between world steps j and j + 1).
     whole = [b - a for a, b in zip(marks[warm:], marks[warm + 1 :])]
-    phases = [row.phase for row in result.log]
-    planning = [i for i, p in enumerate(phases[: len(whole)]) if p in ("deciding", "committed")]
-    return [bare_mission[i + 1] for i in planning if i + 1 < len(bare_mission)], [
-        whole[i] for i in planning
-    ]
+    n = min(len(whole), len(bare_mission), len(result.log) - 1)
+    return bare_mission[:n], whole[:n], solves[warm + 1 : warm + 1 + n]
 
 
 def main() -> None:
@@ -78,10 +96,14 @@ def main() -> None:
     scenario = load_scenario(ROOT / "scenarios" / "berlin_adlershof.toml")
     bare: list[float] = []
     whole: list[float] = []
+    counts = {0: 0, 1: 0, 2: 0}
     for seed in range(args.seeds):
-        b, w = timed_mission(scenario, seed)
-        bare += b
-        whole += w
+        b, w, n = timed_mission(scenario, seed)
+        for bi, wi, ni in zip(b, w, n, strict=True):
+            counts[min(ni, 2)] += 1
+            if ni == 1:  # a planning step: exactly one solve
+                bare.append(bi)
+                whole.append(wi)
     bare_ms = statistics.median(bare) * 1e3
     whole_ms = statistics.median(whole) * 1e3
     figures = {
@@ -89,10 +111,19 @@ def main() -> None:
         "bare_step_ms": round(bare_ms, 4),
         "mission_step_ms": round(whole_ms, 4),
         "ratio": round(whole_ms / bare_ms, 3),
+        "overhead_ms": round(whole_ms - bare_ms, 4),
+        "steps_with_two_solves": counts[2],  # the decision step re-plans in commit mode
     }
     print(f"Berlin-Adlershof, {args.seeds} missions, {len(whole)} planning steps")
     print(f"bare SUMO step     median {bare_ms:.3f} ms")
-    print(f"full mission step  median {whole_ms:.3f} ms  ({figures['ratio']:.2f}x bare SUMO)")
+    print(
+        f"full mission step  median {whole_ms:.3f} ms  ({figures['ratio']:.2f}x bare SUMO, "
+        f"{figures['overhead_ms']:.3f} ms more)"
+    )
+    print(
+        f"medians over the {len(whole)} steps with exactly one solve; {counts[2]} step(s) with "
+        f"two (the decision, then the first commit-mode plan), {counts[0]} without a solve left out"
+    )
     print(json.dumps(figures))
 
 
