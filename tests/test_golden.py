@@ -57,14 +57,21 @@ def test_the_golden_set_is_complete():
 
 
 @pytest.mark.sumo
+@pytest.mark.parametrize("mode", ["compiled", "interpreted"])
 @pytest.mark.parametrize("case", CASES)
-def test_summary_is_byte_identical_to_the_golden_one(case):
+def test_summary_is_byte_identical_to_the_golden_one(case, mode, monkeypatch):
+    """Both with the planner compiled to C (where a compiler exists) and interpreted."""
     mismatch = _version_mismatch()
     if mismatch:
         msg = f"golden summaries were made with other versions: {mismatch}"
         if os.environ.get("CI"):
             pytest.fail(msg)
         pytest.skip(msg)
+    from rdv_sumo.compiled import find_compiler
+
+    if mode == "compiled" and find_compiler() is None:
+        pytest.skip("no C compiler: the planner runs interpreted")
+    monkeypatch.setenv("RDV_SUMO_NO_COMPILE", "1" if mode == "interpreted" else "0")
     assert _run(case) == (GOLDEN / case).read_text()
 
 

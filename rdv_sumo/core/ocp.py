@@ -42,12 +42,14 @@ OUTPUTS = Layout(
 )
 
 
-def param_layout(dim: int) -> Layout:
+def param_layout(dim: int, psi_table: int = 0) -> Layout:
     """Everything that changes between solves, for a basis of `dim` functions: the UAS
     position (m) and energy above the reserve (J), the car's measured θ₀ (m) and clock (s),
     ψ at that clock, the posterior mean and covariance (row-major), S_L and S_A (m), the car's
     measured offset from the route's centreline (m: the lane it drives in), the cost weights
-    and Var[θ₀] (m²), and the factor c on the parameter variance (see `core.prediction`)."""
+    and Var[θ₀] (m²), and the factor c on the parameter variance (see `core.prediction`).
+    Last, the `psi_table` numbers of Ψ (`Psi.table`): the same for a whole mission, but a
+    parameter so that the problem, and its compiled code, depend on the ψ grid alone."""
     return Layout(
         (
             ("x0", 2),
@@ -64,6 +66,7 @@ def param_layout(dim: int) -> Layout:
             ("w_t1", 1),
             ("var0", 1),
             ("var_scale", 1),
+            ("psi_table", psi_table),
         )
     )
 
@@ -117,11 +120,11 @@ def build_problem(
     v = [vz[2 * i : 2 * i + 2] for i in range(N_SEG)]
     t = [tz[i] for i in range(N_SEG)]
     spread = spread or ProcessSpread()
-    params = param_layout(dim)
+    params = param_layout(dim, psi.table.size)
     p, q = params.symbols()
 
     t_r = t[0] + t[1]
-    psi_r = psi.cumulative_ca(q["car_t0"] + t_r) - q["psi0"]
+    psi_r = psi.cumulative_ca(q["car_t0"] + t_r, q["psi_table"]) - q["psi0"]
     theta_r = q["theta0"] + ca.dot(q["mu"], psi_r)
     # Var[θ_d(T_R)] = c·ψᵀΣψ + Var θ₀ + σ²_proc(T_R): the prediction of `core.prediction`.
     var = (
@@ -156,7 +159,7 @@ def build_problem(
 
     def predicted(horizon: ca.SX) -> tuple[ca.SX, ca.SX]:
         """E and Var of θ_d at `horizon` from now, as for T_R."""
-        psi_h = psi.cumulative_ca(q["car_t0"] + horizon) - q["psi0"]
+        psi_h = psi.cumulative_ca(q["car_t0"] + horizon, q["psi_table"]) - q["psi0"]
         var_h = (
             q["var_scale"] * ca.dot(psi_h, ca.mtimes(ca.reshape(q["sigma"], dim, dim), psi_h))
             + q["var0"]

@@ -214,6 +214,7 @@ class RendezvousPlanner:
         self._p_template[self._p_slices["s_abort"]] = uas.abort_m
         self._p_template[self._p_slices["w_var"]] = self._variance_weight
         self._p_template[self._p_slices["w_t1"]] = config.decision_time_weight
+        self._p_template[self._p_slices["psi_table"]] = psi.table
         # The same bounds every solve: convert them to CasADi once, not on every call.
         self._bounds_dm = {
             flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}

@@ -9,6 +9,7 @@ mission: Ψ(t) = ∫_{0}^{t} φ(θ̇_h(τ)) dτ and ψ(t₀, t_f) = Ψ(t_f) − 
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -201,8 +202,14 @@ class Psi(Protocol):
     def cumulative(self, t_s: np.ndarray | float) -> np.ndarray:
         """Ψ(t) = ∫_0^t φ(θ̇_h(τ)) dτ, shape (n, dim), m."""
 
-    def cumulative_ca(self, t: ca.SX) -> ca.SX:
-        """Ψ(t) as a smooth CasADi column, for the planner."""
+    def cumulative_ca(self, t: ca.SX, table: ca.SX | None = None) -> ca.SX:
+        """Ψ(t) as a smooth CasADi column, for the planner; with `table` (a symbol of
+        `table.size`), the numbers of the profile are read from it instead of being
+        constants, so the expression depends on the grid alone."""
+
+    @property
+    def table(self) -> np.ndarray:
+        """The numbers `cumulative_ca` reads from its `table` argument (empty if none)."""
 
 
 def psi(table: Psi, t0_s: float, tf_s: np.ndarray | float) -> np.ndarray:
@@ -230,7 +237,11 @@ class ClosedFormPsi:
             return t[:, None] * self._at_start
         return (self.basis.antiderivative(h0 + s * t) - self._at_start) / s
 
-    def cumulative_ca(self, t: ca.SX) -> ca.SX:
+    @property
+    def table(self) -> np.ndarray:
+        return np.zeros(0)  # the closed form is a handful of constants
+
+    def cumulative_ca(self, t: ca.SX, table: ca.SX | None = None) -> ca.SX:
         s, h0 = self.profile.slope, self.profile.initial_speed_mps
         if s == 0.0:
             return t * self.basis.phi_ca(ca.DM(h0))
@@ -255,6 +266,9 @@ class QuadraturePsi:
     _h: np.ndarray = field(init=False, repr=False)
     _slope: np.ndarray = field(init=False, repr=False)  # dh/dt on each grid segment
     _spline: ca.Function = field(init=False, repr=False)
+    _knots: np.ndarray = field(init=False, repr=False)  # the spline's, from the grid alone
+    _table: np.ndarray = field(init=False, repr=False)
+    _parametric: ca.Function = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t_grid_s, dtype=float)
@@ -270,7 +284,23 @@ class QuadraturePsi:
         cum -= self._at(np.array([0.0]), cum)
         object.__setattr__(self, "_cum", cum)
         vals = cum.ravel(order="C")
-        object.__setattr__(self, "_spline", ca.interpolant("psi", "bspline", [t], vals))
+        spline = ca.interpolant("psi", "bspline", [t], vals)
+        object.__setattr__(self, "_spline", spline)
+        knots, coeffs = bspline_tables(spline)
+        dim = self.basis.dim
+        ends = [cum[0], cum[-1], self.basis.phi(h[0])[0], self.basis.phi(h[-1])[0]]
+        object.__setattr__(self, "_knots", knots)
+        object.__setattr__(self, "_table", np.concatenate([coeffs, *ends]))
+        x, c = ca.MX.sym("t"), ca.MX.sym("c", coeffs.size)
+        # The same spline with its coefficients an input: the same arithmetic (value and
+        # derivatives), called from SX as one node.
+        parametric = ca.Function(
+            "psi_table",
+            [x, c],
+            [ca.bspline(x, c, [knots.tolist()], [3], dim, {})],
+            {"never_inline": True, "is_diff_in": [True, False]},
+        )
+        object.__setattr__(self, "_parametric", parametric)
 
     def _segment_integral(self, h0: np.ndarray, h1: np.ndarray, dt: np.ndarray) -> np.ndarray:
         """∫ φ over segments where h goes linearly from h0 to h1 in dt, shape (n, dim)."""
@@ -313,14 +343,45 @@ class QuadraturePsi:
             return self._at_scalar(float(t_s))
         return self._at(np.atleast_1d(np.asarray(t_s, dtype=float)), self._cum)
 
-    def cumulative_ca(self, t: ca.SX) -> ca.SX:
+    @property
+    def table(self) -> np.ndarray:
+        """The spline's coefficients, then Ψ and φ(θ̇_h) at both ends of the grid."""
+        return self._table
+
+    def cumulative_ca(self, t: ca.SX, table: ca.SX | None = None) -> ca.SX:
         # The spline is zero outside its grid; continue Ψ there with the held speed, as numpy does.
         g0, g1 = float(self.t_grid_s[0]), float(self.t_grid_s[-1])
-        phi0 = ca.DM(self.basis.phi(self._h[0])[0])
-        phi1 = ca.DM(self.basis.phi(self._h[-1])[0])
-        before = ca.DM(self._cum[0]) + phi0 * (t - g0)
-        after = ca.DM(self._cum[-1]) + phi1 * (t - g1)
-        return ca.if_else(t < g0, before, ca.if_else(t > g1, after, self._spline(t)))
+        if table is None:
+            phi0 = ca.DM(self.basis.phi(self._h[0])[0])
+            phi1 = ca.DM(self.basis.phi(self._h[-1])[0])
+            before = ca.DM(self._cum[0]) + phi0 * (t - g0)
+            after = ca.DM(self._cum[-1]) + phi1 * (t - g1)
+            inside = self._spline(t)
+        else:
+            dim, n = self.basis.dim, self._table.size - 4 * self.basis.dim
+            cum0, cum1, phi0, phi1 = (table[n + i * dim : n + (i + 1) * dim] for i in range(4))
+            before = cum0 + phi0 * (t - g0)
+            after = cum1 + phi1 * (t - g1)
+            inside = self._parametric(t, table[:n])
+        return ca.if_else(t < g0, before, ca.if_else(t > g1, after, inside))
+
+
+_CONSTANT = re.compile(r"static const casadi_real casadi_c\d+\[(\d+)\] = \s*\{([^}]*)\};")
+
+
+def bspline_tables(spline: ca.Function) -> tuple[np.ndarray, np.ndarray]:
+    """(knots, coefficients) of a 1-D `casadi.interpolant(..., "bspline", ...)`, exactly as it
+    evaluates them: read back from its generated C (17 significant digits: every double)."""
+    gen = ca.CodeGenerator(f"{spline.name()}.c", {"with_header": False})
+    gen.add(spline)
+    arrays = [
+        np.array([float(v) for v in body.split(",")]) for _, body in _CONSTANT.findall(gen.dump())
+    ]
+    m = spline.numel_out(0)  # a cubic spline of n coefficients per output has n + 4 knots
+    for knots, coeffs in (arrays, arrays[::-1]) if len(arrays) == 2 else ():
+        if spline.size_in(0) == (1, 1) and knots.size * m == coeffs.size + 4 * m:
+            return knots, coeffs
+    raise ValueError(f"unexpected tables in the code of {spline.name()}")
 
 
 def make_psi(

@@ -1,0 +1,128 @@
+"""The compiled planner: C code from CasADi, cached by its source, the same numbers as the
+interpreted planner; and the ψ table as a parameter, so that the code depends on the grid only."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from rdv_sumo.compiled import CachedCompiler, find_compiler
+from rdv_sumo.core.ocp import build_problem
+from rdv_sumo.core.path import LinePath, PolylinePath
+from rdv_sumo.core.planner import Compiler, PlanInputs, PlannerConfig, RendezvousPlanner
+from rdv_sumo.core.profile import TabulatedProfile
+from rdv_sumo.core.regression import PolynomialBasis, bspline_tables, make_psi
+from rdv_sumo.core.uas import UASConfig
+
+from conftest import BASIS, PROFILE, paper_regression
+
+needs_compiler = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+
+
+PSI = make_psi(BASIS, PROFILE, horizon_s=1000.0)
+
+
+def _planner(config: PlannerConfig | None = None, compiler: Compiler | None = None):
+    """The paper-road planner of `conftest.paper_planner`, handed `compiler`."""
+    return RendezvousPlanner(
+        config or PlannerConfig(), UASConfig(), LinePath(), PSI, BASIS.dim, compiler=compiler
+    )
+
+
+def _problems(n: int = 12) -> list[PlanInputs]:
+    """A paper-road sequence: the UAS waiting, the car advancing, the posterior learning."""
+    blr, rng = paper_regression(0)
+    out = []
+    for k in range(n):
+        inputs = PlanInputs((500.0, 0.0), 7900.0 - 20.0 * k, 10.0 * k, float(k), blr.posterior)
+        out.append(inputs)
+        blr.update(10.0 * (1 - k / 200.0), 11.0 + rng.normal(0.0, 3.0))
+    return out
+
+
+def _fields(plan) -> tuple:
+    return (
+        plan.ok,
+        plan.status,
+        plan.decision_z.tobytes(),
+        plan.waypoints_m.tobytes(),
+        plan.energies_J.tobytes(),
+        plan.rendezvous_theta_m,
+        plan.rendezvous_var_m2,
+        plan.objective,
+        plan.iterations,
+    )
+
+
+@needs_compiler
+@pytest.mark.parametrize(("kind", "fast_at_least"), [("risk_aware", 8), ("robust", 0)])
+def test_the_compiled_planner_gives_the_interpreted_numbers(tmp_path, kind, fast_at_least):
+    """(The robust rows defeat the SQP on this road: its Ipopt fallbacks must agree too.)"""
+    config = PlannerConfig(kind=kind)
+    compiled = _planner(config, CachedCompiler(tmp_path))
+    interpreted = _planner(config)
+    assert compiled.compiled and not interpreted.compiled
+    fast = 0
+    for inputs in _problems():
+        a, b = compiled.solve(inputs), interpreted.solve(inputs)
+        assert _fields(a) == _fields(b)
+        fast += a.status.startswith("sqp:")
+    assert fast >= fast_at_least  # the compiled fast path did the work
+
+
+@needs_compiler
+def test_a_compiled_problem_is_taken_from_the_cache_the_second_time(tmp_path):
+    compiler = CachedCompiler(tmp_path)
+    _planner(compiler=compiler)
+    assert compiler.compiled == 2 and compiler.loaded == 0 and compiler.compile_s > 0
+    spent = compiler.compile_s
+    _planner(compiler=compiler)
+    assert compiler.compiled == 2 and compiler.loaded == 2 and compiler.compile_s == spent
+    assert len(list(tmp_path.glob("*.so"))) == 2
+
+
+def test_without_a_compiler_the_planner_runs_interpreted(tmp_path, monkeypatch):
+    planner = _planner(compiler=CachedCompiler(tmp_path, compiler=None))
+    assert not planner.compiled
+    assert planner.solve(_problems(1)[0]).ok
+    monkeypatch.setenv("RDV_SUMO_NO_COMPILE", "1")
+    assert not CachedCompiler(tmp_path).available
+
+
+def test_a_broken_compiler_means_interpreted_not_an_error(tmp_path):
+    planner = _planner(compiler=CachedCompiler(tmp_path, compiler="/bin/false"))
+    assert not planner.compiled and planner.solve(_problems(1)[0]).ok
+
+
+def test_the_parametric_psi_spline_has_the_constant_one_s_numbers():
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 300.0)
+    psi = make_psi(PolynomialBasis(1), TabulatedProfile(t, rng.uniform(2, 15, t.size)), 250.0)
+    x, table = ca.SX.sym("t"), ca.SX.sym("table", psi.table.size)
+    const, param = psi.cumulative_ca(x), psi.cumulative_ca(x, table)
+    f1 = ca.Function("f1", [x], [const, ca.jacobian(const, x), ca.hessian(ca.sumsqr(const), x)[0]])
+    f2 = ca.Function(
+        "f2", [x, table], [param, ca.jacobian(param, x), ca.hessian(ca.sumsqr(param), x)[0]]
+    )
+    for tv in np.concatenate([rng.uniform(-20.0, 320.0, 300), psi.t_grid_s[::7]]):
+        for a, b in zip(f1(tv), f2(tv, psi.table), strict=True):
+            assert np.array_equal(np.array(a), np.array(b)), tv
+    knots, coeffs = bspline_tables(psi._spline)
+    n = psi.t_grid_s.size
+    assert knots.size == n + 4 and coeffs.size == 2 * n
+
+
+def test_the_problem_depends_on_the_psi_grid_not_on_the_profile_s_speeds():
+    """Two cars on one route with different speed profiles on the same time grid: the same
+    CasADi problem, so the same compiled code serves both."""
+    t = np.arange(0.0, 400.0)
+    road = PolylinePath(np.array([[0.0, 0.0], [500.0, 0.0], [500.0, 400.0]]))
+    sources = []
+    for scale in (0.75, 0.9):
+        psi = make_psi(BASIS, TabulatedProfile(t, scale * (8.0 + np.sin(t / 30.0))), 300.0)
+        problem = build_problem(200.0, 1e-3, False, UASConfig(), road, psi, BASIS.dim)
+        gen = ca.CodeGenerator("evaluate.c", {"with_header": False})
+        gen.add(problem.evaluate)
+        sources.append(gen.dump())
+    assert sources[0] == sources[1]
