@@ -64,11 +64,12 @@ def record_problems(scenario_file: Path, seed: int) -> tuple[list[PlanInputs], o
 def rebuilt_solve(
     planner: RendezvousPlanner, inputs: PlanInputs, previous: tuple[np.ndarray, float] | None
 ) -> Plan:
-    """The paper's way: write the model and create the solver anew, solve with Ipopt from the
-    heuristic guess; if that fails, from `previous` (z, car clock) shifted to now."""
-    problem = planner.build()
+    """The paper's way: write the model (its numbers as constants) and create the solver anew,
+    solve with Ipopt from the heuristic guess; if that fails, from `previous` (z, car clock)
+    shifted to now."""
+    problem = planner.build(psi_as_parameter=False)
     solver = make_solver(problem, "ipopt", planner.config.max_iterations)
-    p = planner.parameters(inputs)
+    p = planner.parameters(inputs)[: problem.params.size]  # without the ψ table
     lbx, ubx, lbg, ubg = planner.bounds(False)
     bounds = dict(p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     starts = [planner.initial_guess(inputs)]

@@ -121,7 +121,9 @@ def test_the_problem_depends_on_the_psi_grid_not_on_the_profile_s_speeds():
     sources = []
     for scale in (0.75, 0.9):
         psi = make_psi(BASIS, TabulatedProfile(t, scale * (8.0 + np.sin(t / 30.0))), 300.0)
-        problem = build_problem(200.0, 1e-3, False, UASConfig(), road, psi, BASIS.dim)
+        problem = build_problem(
+            200.0, 1e-3, False, UASConfig(), road, psi, BASIS.dim, psi_as_parameter=True
+        )
         gen = ca.CodeGenerator("evaluate.c", {"with_header": False})
         gen.add(problem.evaluate)
         sources.append(gen.dump())

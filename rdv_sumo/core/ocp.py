@@ -104,8 +104,13 @@ def build_problem(
     spread: ProcessSpread | None = None,
     worst_case: str = "flyable",
     dwell_time_s: float = 1.0,
+    psi_as_parameter: bool = False,
 ) -> Problem:
     """The one place the OCP is written down.
+
+    `psi_as_parameter` reads Ψ's numbers from the parameter block "psi_table" instead of
+    writing them in as constants: the same values and derivatives, and a problem (and compiled
+    code) that depends on the ψ grid alone.
 
     `robust` adds, for each end of the confidence bound, rows that keep a rendezvous there
     within the energy and the speed limit: with `worst_case` "flyable" a recourse flight from
@@ -120,11 +125,12 @@ def build_problem(
     v = [vz[2 * i : 2 * i + 2] for i in range(N_SEG)]
     t = [tz[i] for i in range(N_SEG)]
     spread = spread or ProcessSpread()
-    params = param_layout(dim, psi.table.size)
+    params = param_layout(dim, psi.table.size if psi_as_parameter else 0)
     p, q = params.symbols()
+    table = q["psi_table"] if psi_as_parameter else None
 
     t_r = t[0] + t[1]
-    psi_r = psi.cumulative_ca(q["car_t0"] + t_r, q["psi_table"]) - q["psi0"]
+    psi_r = psi.cumulative_ca(q["car_t0"] + t_r, table) - q["psi0"]
     theta_r = q["theta0"] + ca.dot(q["mu"], psi_r)
     # Var[θ_d(T_R)] = c·ψᵀΣψ + Var θ₀ + σ²_proc(T_R): the prediction of `core.prediction`.
     var = (
@@ -159,7 +165,7 @@ def build_problem(
 
     def predicted(horizon: ca.SX) -> tuple[ca.SX, ca.SX]:
         """E and Var of θ_d at `horizon` from now, as for T_R."""
-        psi_h = psi.cumulative_ca(q["car_t0"] + horizon, q["psi_table"]) - q["psi0"]
+        psi_h = psi.cumulative_ca(q["car_t0"] + horizon, table) - q["psi0"]
         var_h = (
             q["var_scale"] * ca.dot(psi_h, ca.mtimes(ca.reshape(q["sigma"], dim, dim), psi_h))
             + q["var0"]

@@ -47,6 +47,10 @@ class Compiler(Protocol):
     """Makes compiled twins of CasADi functions: the same inputs, outputs and numbers, only
     faster (`rdv_sumo.compiled.CachedCompiler`); None where it cannot (no C compiler)."""
 
+    @property
+    def available(self) -> bool:
+        """Whether it can compile at all (then the planner builds its problem for it)."""
+
     def function(self, fn: ca.Function) -> ca.Function | None:
         """`fn` compiled."""
 
@@ -199,6 +203,9 @@ class RendezvousPlanner:
         self.spread = spread or ProcessSpread()
         self.worst_case = worst_case
         self._variance_weight = config.variance_weight if config.variant.variance_cost else 0.0
+        # Compiled code is shared by every mission with this ψ grid when Ψ's numbers are
+        # parameters; interpreted, the constants are faster (the numbers are the same).
+        self._psi_as_parameter = compiler is not None and compiler.available
         self.problem = self.build()
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
         self._reference = (
@@ -214,7 +221,8 @@ class RendezvousPlanner:
         self._p_template[self._p_slices["s_abort"]] = uas.abort_m
         self._p_template[self._p_slices["w_var"]] = self._variance_weight
         self._p_template[self._p_slices["w_t1"]] = config.decision_time_weight
-        self._p_template[self._p_slices["psi_table"]] = psi.table
+        if self._psi_as_parameter:
+            self._p_template[self._p_slices["psi_table"]] = psi.table
         # The same bounds every solve: convert them to CasADi once, not on every call.
         self._bounds_dm = {
             flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}
@@ -235,9 +243,12 @@ class RendezvousPlanner:
         self._warm_time_s = 0.0
         self._warm_source = ""
 
-    def build(self) -> Problem:
-        """This planner's OCP, written down anew (the constructor's; a benchmark's rebuild)."""
+    def build(self, psi_as_parameter: bool | None = None) -> Problem:
+        """This planner's OCP, written down anew (the constructor's; a benchmark's rebuild).
+        `psi_as_parameter`: see `build_problem` (default: as this planner's own problem)."""
         c = self.config
+        if psi_as_parameter is None:
+            psi_as_parameter = self._psi_as_parameter
         return build_problem(
             c.horizon_s,
             c.abort_time_weight,
@@ -250,6 +261,7 @@ class RendezvousPlanner:
             self.spread,
             self.worst_case,
             c.dwell_time_s,
+            psi_as_parameter,
         )
 
     # -- parameters -------------------------------------------------------------------------
