@@ -12,6 +12,7 @@ planner runs interpreted, only slower.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import re
@@ -130,25 +131,33 @@ class CachedCompiler:
         ).hexdigest()[:24]
         folder = self.directory or cache_dir("compiled")
         library = folder / f"{name}-{key}.so"
-        if library.is_file():
-            self.loaded += 1
-        else:
+        if not library.is_file():
             folder.mkdir(parents=True, exist_ok=True)
-            t0 = time.perf_counter()
-            with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
-                c_file = Path(tmp) / f"{name}.c"
-                c_file.write_text(source)
-                out = Path(tmp) / library.name
-                subprocess.run(
-                    [self.compiler, *FLAGS, str(c_file), "-o", str(out), "-lm"],
-                    check=True,
-                    capture_output=True,
-                    timeout=COMPILE_TIMEOUT_S,
-                )
-                os.replace(out, library)  # atomic: a concurrent reader sees all of it or none
-            self.compile_s += time.perf_counter() - t0
-            self.compiled += 1
+            # One compiler per library: workers that need it at the same time wait for it.
+            with open(folder / f".{library.name}.lock", "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                if not library.is_file():
+                    self._compile(name, source, library)
+                    return ca.external(name, str(library))
+        self.loaded += 1
         return ca.external(name, str(library))
+
+    def _compile(self, name: str, source: str, library: Path) -> None:
+        assert self.compiler is not None
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as tmp:
+            c_file = Path(tmp) / f"{name}.c"
+            c_file.write_text(source)
+            out = Path(tmp) / library.name
+            subprocess.run(
+                [self.compiler, *FLAGS, str(c_file), "-o", str(out), "-lm"],
+                check=True,
+                capture_output=True,
+                timeout=COMPILE_TIMEOUT_S,
+            )
+            os.replace(out, library)  # atomic: a concurrent reader sees all of it or none
+        self.compile_s += time.perf_counter() - t0
+        self.compiled += 1
 
 
 _DEFAULT: CachedCompiler | None = None
