@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, Protocol
 
 import casadi as ca
 import numpy as np
@@ -35,6 +35,52 @@ from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.core.variants import VARIANTS, PlannerKind, PlannerVariant
 
 SolverName = Literal["sqp", "ipopt"]
+
+# Exit reasons of a compiled sqpmethod (`Compiler.sqp_solver`), by the code in its lam_p[0].
+SQP_STATUS = {
+    1: "Solve_Succeeded",
+    2: "Maximum_Iterations_Exceeded",
+    3: "Search_Direction_Becomes_Too_Small",
+}
+
+
+class Compiler(Protocol):
+    """Makes compiled twins of CasADi functions: the same inputs, outputs and numbers, only
+    faster (`rdv_sumo.compiled.CachedCompiler`); None where it cannot (no C compiler)."""
+
+    @property
+    def available(self) -> bool:
+        """Whether it can compile at all (then the planner builds its problem for it)."""
+
+    def function(self, fn: ca.Function) -> ca.Function | None:
+        """`fn` compiled."""
+
+    def sqp_solver(self, solver: ca.Function) -> ca.Function | None:
+        """A sqpmethod solver compiled whole; its lam_p output carries [code, iterations]
+        (`SQP_STATUS`) instead of the parameters' multipliers."""
+
+
+class _Buffered:
+    """A CasADi function evaluated in place on fixed numpy arrays: no conversion per call."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.function = fn
+        self.inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._buffer, self._eval = fn.buffer()
+        for i, a in enumerate(self.inputs):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(self.outputs):
+            self._buffer.set_res(i, memoryview(a))
+
+    def __call__(self) -> None:
+        """Evaluate; RuntimeError when the function reports a failure."""
+        self._eval()
+        if self._buffer.ret() != 0:
+            raise RuntimeError(f"{self.function.name()} failed (return code {self._buffer.ret()})")
+
+    def stats(self) -> dict:
+        return self._buffer.stats()
 
 
 @dataclass(frozen=True)
@@ -152,10 +198,13 @@ class RendezvousPlanner:
         spread: ProcessSpread | None = None,
         worst_case: str = "flyable",
         shape: ResidualShape | None = None,
+        compiler: Compiler | None = None,
     ) -> None:
         """`spread` (σ²_proc) and the noise scale of the inputs make the calibrated model;
         `worst_case` is the risk check's reading, which the robust variant's rows follow;
-        `shape` the residuals' (`core.shape`) that the bound's ends are read from."""
+        `shape` the residuals' (`core.shape`) that the bound's ends are read from.
+        `compiler`, when given, compiles the fast solver and the plan's outputs (same
+        numbers, less time); without one, or where it cannot, they run interpreted."""
         self.config = config
         self.uas = uas
         self.path = path
@@ -166,6 +215,9 @@ class RendezvousPlanner:
         self.worst_case = worst_case
         self.shape = shape
         self._variance_weight = config.variance_weight if config.variant.variance_cost else 0.0
+        # Compiled code is shared by every mission with this ψ grid when Ψ's numbers are
+        # parameters; interpreted, the constants are faster (the numbers are the same).
+        self._psi_as_parameter = compiler is not None and compiler.available
         self.problem = self.build()
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
         self._reference = (
@@ -174,20 +226,41 @@ class RendezvousPlanner:
             else make_solver(self.problem, "ipopt", config.max_iterations)
         )
         self._bounds = {flag: self._make_bounds(flag) for flag in (False, True)}
+        params = self.problem.params
+        self._p_slices = {name: params[name] for name in params.names}
+        self._p_template = np.zeros(params.size)
+        self._p_template[self._p_slices["s_land"]] = uas.landing_m
+        self._p_template[self._p_slices["s_abort"]] = uas.abort_m
+        self._p_template[self._p_slices["w_var"]] = self._variance_weight
+        self._p_template[self._p_slices["w_t1"]] = config.decision_time_weight
+        if self._psi_as_parameter:
+            self._p_template[self._p_slices["psi_table"]] = psi.table
         # The same bounds every solve: convert them to CasADi once, not on every call.
         self._bounds_dm = {
             flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}
             for flag, b in self._bounds.items()
         }
+        # The fast path: the SQP and the plan's outputs on fixed buffers, compiled if possible.
+        fast = (
+            compiler.sqp_solver(self._fused_sqp()) if compiler and config.solver == "sqp" else None
+        )
+        self.compiled = fast is not None  # then the call also gives the plan's OUTPUTS
+        self._sqp_buffer = _Buffered(fast if fast is not None else self._solver)
+        evaluate = compiler.function(self.problem.evaluate) if compiler else None
+        self._evaluate = _Buffered(evaluate if evaluate is not None else self.problem.evaluate)
+        self._buffer_bounds: bool | None = None  # which bounds the SQP buffers hold
         self._feasibility: Feasibility | None = None  # phase 1, built at the first failure
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._warm_committed = False
         self._warm_time_s = 0.0
         self._warm_source = ""
 
-    def build(self) -> Problem:
-        """This planner's OCP, written down anew (the constructor's; a benchmark's rebuild)."""
+    def build(self, psi_as_parameter: bool | None = None) -> Problem:
+        """This planner's OCP, written down anew (the constructor's; a benchmark's rebuild).
+        `psi_as_parameter`: see `build_problem` (default: as this planner's own problem)."""
         c = self.config
+        if psi_as_parameter is None:
+            psi_as_parameter = self._psi_as_parameter
         return build_problem(
             c.horizon_s,
             c.abort_time_weight,
@@ -202,28 +275,26 @@ class RendezvousPlanner:
             c.dwell_time_s,
             c.variant.arrive_early,
             self.shape,
+            psi_as_parameter,
         )
 
     # -- parameters -------------------------------------------------------------------------
     def parameters(self, inputs: PlanInputs) -> np.ndarray:
-        """The parameter vector p of the OCP for these inputs."""
-        post = inputs.posterior
-        return self.problem.params.pack(
-            x0=inputs.uas_xy_m,
-            e_avail=inputs.energy_available_J,
-            theta0=inputs.theta0_m,
-            car_t0=inputs.car_time_s,
-            psi0=self.psi.cumulative(inputs.car_time_s)[0],
-            mu=post.mean,
-            sigma=post.cov,
-            s_land=self.uas.landing_m,
-            s_abort=self.uas.abort_m,
-            rdv_offset=inputs.rendezvous_offset_m,
-            w_var=self._variance_weight,
-            w_t1=self.config.decision_time_weight,
-            var0=inputs.theta0_var_m2,
-            var_scale=inputs.parameter_var_scale,
-        )
+        """The parameter vector p of the OCP for these inputs (`param_layout`'s blocks; those
+        that never change between solves are filled once, in `_p_template`)."""
+        post, sl = inputs.posterior, self._p_slices
+        p = self._p_template.copy()
+        p[sl["x0"]] = inputs.uas_xy_m
+        p[sl["e_avail"]] = inputs.energy_available_J
+        p[sl["theta0"]] = inputs.theta0_m
+        p[sl["car_t0"]] = inputs.car_time_s
+        p[sl["psi0"]] = self.psi.cumulative(inputs.car_time_s)[0]
+        p[sl["mu"]] = post.mean
+        p[sl["sigma"]] = post.cov.ravel()
+        p[sl["rdv_offset"]] = inputs.rendezvous_offset_m
+        p[sl["var0"]] = inputs.theta0_var_m2
+        p[sl["var_scale"]] = inputs.parameter_var_scale
+        return p
 
     def bounds(self, committed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Box bounds on z and constraint bounds; commit mode pins t₁ = 0, v₁ = 0."""
@@ -322,7 +393,6 @@ class RendezvousPlanner:
         if none is, the returned plan has ok=False and the caller must not fly it.
         """
         p = self.parameters(inputs)
-        bounds = dict(p=p, **self._bounds_dm[committed])
         have_warm = warm and self._warm is not None and self._warm_committed == committed
         attempts: list[tuple[str, dict | None]] = []
         if have_warm:
@@ -339,28 +409,32 @@ class RendezvousPlanner:
         attempts.append(("ipopt", None))  # None: the heuristic guess, made only if needed
         elapsed, plan = 0.0, None
         for name, start in attempts:
-            solver = self._solver if name == "sqp" else self._reference
             t_start = time.perf_counter()
             if start is None:
                 start = {"x0": self.initial_guess(inputs, committed)}
             try:
-                sol = solver(**bounds, **start)
-                stats = solver.stats()
+                out = None
+                if name == "sqp":
+                    z, g, lam_x, lam_g, stats, out = self._solve_sqp(p, committed, start)
+                else:
+                    sol = self._reference(p=p, **self._bounds_dm[committed], **start)
+                    stats = self._reference.stats()
+                    z, g = sol["x"].full().ravel(), sol["g"].full().ravel()
+                    lam_x, lam_g = sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel()
             except RuntimeError:
                 # CasADi raises from deep inside on some failed QPs; that is a failed attempt.
                 elapsed += time.perf_counter() - t_start
                 continue
             elapsed += time.perf_counter() - t_start
-            z = sol["x"].full().ravel()
-            plan = self._plan_from(name, z, sol, stats, elapsed, committed, bounds)
+            plan = self._plan_from(name, z, g, stats, elapsed, committed, p, out)
             if plan.ok:
-                self._warm = (z, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
+                self._warm = (z, lam_x, lam_g)
                 self._warm_committed = committed
                 self._warm_time_s = inputs.car_time_s
                 self._warm_source = name
                 break
         if plan is None or not plan.ok:
-            plan = self._failed(plan, inputs, committed, elapsed, bounds, attempts)
+            plan = self._failed(plan, inputs, committed, elapsed, p, attempts)
         return plan
 
     def _failed(
@@ -369,7 +443,7 @@ class RendezvousPlanner:
         inputs: PlanInputs,
         committed: bool,
         elapsed: float,
-        bounds: dict,
+        p: np.ndarray,
         attempts: list[tuple[str, dict | None]],
     ) -> Plan:
         """No attempt gave a feasible plan: tell an infeasible rendezvous from a failed solver.
@@ -386,7 +460,6 @@ class RendezvousPlanner:
         starts = [a[1]["x0"] for a in attempts if a[1] is not None][:1]  # the warm start
         starts += [self.initial_guess(inputs, committed, f) for f in (0.6, 0.3)]
         b = self._bounds[committed]
-        p = bounds["p"]
         violation, z_feas = min(
             (
                 self._feasibility.violation(np.asarray(z0, dtype=float).ravel(), p, *b[:4])
@@ -396,7 +469,7 @@ class RendezvousPlanner:
         )
         last = plan.status if plan is not None else "every attempt raised"
         if violation <= _FEAS_TOL:
-            rescued = self._from_feasible_point(z_feas, bounds, committed, inputs, last)
+            rescued = self._from_feasible_point(z_feas, p, committed, inputs, last)
             if rescued is not None:
                 return dataclasses.replace(
                     rescued, solve_time_s=elapsed + time.perf_counter() - t_start
@@ -422,19 +495,20 @@ class RendezvousPlanner:
             elapsed,
             plan.iterations if plan is not None else 0,
             committed,
+            self.outputs(np.asarray(plan_z, dtype=float), p),
         )
         return dataclasses.replace(failed, failure=failure)
 
     def _from_feasible_point(
-        self, z: np.ndarray, bounds: dict, committed: bool, inputs: PlanInputs, last: str
+        self, z: np.ndarray, p: np.ndarray, committed: bool, inputs: PlanInputs, last: str
     ) -> Plan | None:
         """Ipopt from a phase-1 point, else that point itself: the first that passes every row
         (None when neither does).  Kept as the next warm start."""
         try:
-            sol = self._reference(**bounds, x0=z)
+            sol = self._reference(p=p, **self._bounds_dm[committed], x0=z)
             stats = self._reference.stats()
-            z_opt = sol["x"].full().ravel()
-            plan = self._plan_from("ipopt", z_opt, sol, stats, 0.0, committed, bounds)
+            z_opt, g_opt = sol["x"].full().ravel(), sol["g"].full().ravel()
+            plan = self._plan_from("ipopt", z_opt, g_opt, stats, 0.0, committed, p)
             if plan.ok:
                 self._warm = (z_opt, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
                 self._warm_committed, self._warm_time_s = committed, inputs.car_time_s
@@ -442,7 +516,7 @@ class RendezvousPlanner:
                 return dataclasses.replace(plan, status=f"ipopt from a phase-1 point ({last})")
         except RuntimeError:
             pass
-        g = self.problem.constraints(z, bounds["p"]).full().ravel()
+        g = self.problem.constraints(z, p).full().ravel()
         lbx, ubx, lbg, ubg = self._bounds[committed][:4]
         if not constraints_hold(z, g, dict(lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)):
             return None
@@ -455,12 +529,13 @@ class RendezvousPlanner:
         return plan_from_solution(
             self.problem,
             z,
-            bounds["p"],
+            p,
             True,
             f"phase-1 point, feasible, not optimal ({last})",
             0.0,
             0,
             committed,
+            self.outputs(z, p),
         )
 
     def reset(self) -> None:
@@ -482,30 +557,77 @@ class RendezvousPlanner:
                 z[j] = max(z[j] - elapsed_s, self.config.dwell_time_s)
         return z
 
+    def _fused_sqp(self) -> ca.Function:
+        """The SQP and the plan's OUTPUTS at its solution as one function (compiled as one)."""
+        s = self._solver
+        args = [ca.MX.sym(s.name_in(i), s.sparsity_in(i)) for i in range(s.n_in())]
+        res = s.call(args)
+        outputs = self.problem.evaluate(res[0], args[1])
+        return ca.Function(s.name(), args, [*res, outputs], s.name_in(), [*s.name_out(), "outputs"])
+
+    def _solve_sqp(
+        self, p: np.ndarray, committed: bool, start: dict
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict, np.ndarray | None]:
+        """One SQP solve on the buffers: (z, g, λ_x, λ_g, stats, the plan's OUTPUTS if the
+        call gave them); RuntimeError if it raises."""
+        fast = self._sqp_buffer
+        x0, p_in, lbx, ubx, lbg, ubg, lam_x0, lam_g0 = fast.inputs
+        if self._buffer_bounds is not committed:
+            for buf, value in zip((lbx, ubx, lbg, ubg), self._bounds[committed][:4], strict=True):
+                buf[:] = value
+            self._buffer_bounds = committed
+        x0[:] = start["x0"]
+        p_in[:] = p
+        lam_x0[:] = start.get("lam_x0", 0.0)
+        lam_g0[:] = start.get("lam_g0", 0.0)
+        fast()
+        x, _, g, lam_x, lam_g, lam_p, *outputs = fast.outputs
+        if self.compiled:
+            code = int(lam_p[0])
+            stats = {
+                "success": code == 1,
+                "return_status": SQP_STATUS.get(code, "unknown"),
+                "iter_count": int(lam_p[1]),
+            }
+        else:
+            stats = fast.stats()
+        out = outputs[0].copy() if outputs else None
+        return x.copy(), g.copy(), lam_x.copy(), lam_g.copy(), stats, out
+
+    def outputs(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The OCP's `OUTPUTS` at (z, p), stacked (a fresh array)."""
+        ev = self._evaluate
+        ev.inputs[0][:] = z
+        ev.inputs[1][:] = p
+        ev()
+        return ev.outputs[0].copy()
+
     def _plan_from(
         self,
         name: str,
         z: np.ndarray,
-        sol: dict,
+        g: np.ndarray,
         stats: dict,
         elapsed: float,
         committed: bool,
-        bounds: dict,
+        p: np.ndarray,
+        outputs: np.ndarray | None = None,
     ) -> Plan:
-        x = np.concatenate([z, sol["g"].full().ravel()])
+        x = np.concatenate([z, g])
         lo, hi = self._bounds[committed][4:]
         # Trust no solver's word alone: the solution must satisfy every row (NaN fails too).
-        ok = bool(stats.get("success", False)) and bool(np.all(x >= lo) and np.all(x <= hi))
+        ok = bool(stats.get("success", False)) and bool(((x >= lo) & (x <= hi)).all())
         status = f"{name}:{stats.get('return_status', '')}"
         return plan_from_solution(
             self.problem,
             z,
-            bounds["p"],
+            p,
             ok,
             status,
             elapsed,
             int(stats.get("iter_count", 0)),
             committed,
+            self.outputs(z, p) if outputs is None else outputs,
         )
 
 
@@ -534,10 +656,13 @@ def plan_from_solution(
     elapsed: float,
     iterations: int,
     committed: bool,
+    outputs: np.ndarray | None = None,
 ) -> Plan:
-    """A Plan from decision variables z and parameters p."""
-    # One stacked output: a single DM → numpy conversion is most of the cost of this call.
-    out = OUTPUTS.unpack(problem.evaluate(z, p).full().ravel())
+    """A Plan from decision variables z and parameters p (`outputs`: the problem's OUTPUTS at
+    them, when already evaluated)."""
+    if outputs is None:
+        outputs = problem.evaluate(z, p).full().ravel()
+    out = OUTPUTS.unpack(outputs)
     zs = problem.decision.unpack(z)
     arrays = [
         np.array(p[problem.params["x0"]]),

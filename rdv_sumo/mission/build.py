@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 
+from rdv_sumo.compiled import default_compiler
 from rdv_sumo.core.planner import RendezvousPlanner
 from rdv_sumo.core.profile import HistoricalProfile, LinearDecayProfile
 from rdv_sumo.core.regression import (
@@ -113,6 +114,7 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
         spread_for_mission(scenario, world),
         scenario.risk.worst_case,
         shape_for_mission(scenario, world),
+        default_compiler(),
     )
     noise = (
         NoiseScale.prior(scenario.measurement.speed_noise_std_mps, reg.noise_prior_samples)
