@@ -15,7 +15,6 @@ The mission sees the car only through the `World` protocol and never asks which 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -27,7 +26,6 @@ from rdv_sumo.core.energy import (
     least_leg_energy_J,
     segment_energy_J,
 )
-from rdv_sumo.core.path import lateral_offset_m, left_normal
 from rdv_sumo.core.planner import Plan, PlanInputs, RendezvousPlanner
 from rdv_sumo.core.profile import HistoricalProfile
 from rdv_sumo.core.pursuit import intercept_velocity
@@ -41,12 +39,11 @@ from rdv_sumo.core.risk import (
     decide,
     look_ahead_fires,
 )
-from rdv_sumo.core.spread import NoiseScale, innovation
+from rdv_sumo.core.spread import NoiseScale
 from rdv_sumo.core.uas import UAS, UASConfig
+from rdv_sumo.mission.belief import CarBelief
 from rdv_sumo.mission.records import MissionSummary, Outcome, StepRecord, finite_or_none
 from rdv_sumo.worlds.base import Observation, World
-
-_LATERAL_WINDOW = 10  # observations in the lane-offset mean
 
 Phase = Literal["deciding", "pursuing", "committed", "landing", "aborting", "done"]
 
@@ -127,7 +124,13 @@ class MissionResult:
 
 
 class Mission:
-    """One rendezvous attempt.  Build it with all parts; `run()` returns summary and log."""
+    """One rendezvous attempt: one drone, one car.  Build it with all parts; `run()` flies it
+    on its own world and returns summary and log.
+
+    It is also a steppable agent, for a clock that steps a world shared with other agents:
+    `start(obs)` once the car has been observed long enough, then `step()` (plan, decide, fly
+    [t, t + T_s] and record, from the current observation) and, while it returns True,
+    `observe(obs)` with the car's next observation; `result()` at the end."""
 
     def __init__(
         self,
@@ -140,39 +143,47 @@ class Mission:
         config: MissionConfig,
         theta_var_m2: float = 0.0,
         noise_scale: NoiseScale | None = None,
+        belief: CarBelief | None = None,
     ) -> None:
-        """`noise_scale`: the calibrated model's learned noise (None: the paper's, assumed)."""
+        """`noise_scale`: the calibrated model's learned noise (None: the paper's, assumed).
+        `belief`: the car's belief when it is shared with other agents (it then learns outside
+        the mission, once per step; `regression` and `noise_scale` are its own)."""
         self.world = world
         self.planner = planner
-        self.regression = regression
+        self.belief = belief or CarBelief(
+            world.path, regression, profile, planner.config.variant.learns, noise_scale
+        )
+        self._owns_belief = belief is None
         self.profile = profile
         self.uas_config = uas_config
         self.risk = risk_config
         self.config = config
         self.theta_var_m2 = theta_var_m2
-        self.noise_scale = noise_scale
         self.uas = UAS.at_start(uas_config)
-        self.samples: list[tuple[float, float]] = []
-        # The car's measured offset across the route (its lane): a running mean, so the GNSS
-        # noise averages out while a lane change still shows within a few steps.
-        self._lateral_m: deque[float] = deque(maxlen=_LATERAL_WINDOW)
         self._aim_theta_m: float | None = None  # θ of the last plan's rendezvous
+        # The steppable state (`start`): the loop's, the current observation, the log.
+        self._st: _State | None = None
+        self._obs: Observation | None = None
+        self._k = 0  # steps flown
+        self._log: list[StepRecord] = []
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None  # UAS and car x/y at step start
+        self._last_step_plan: Plan | None = None
 
     # -- measurements -----------------------------------------------------------------------
+    @property
+    def regression(self) -> BayesianLinearRegression:
+        return self.belief.regression
+
+    @property
+    def noise_scale(self) -> NoiseScale | None:
+        return self.belief.noise_scale
+
+    @property
+    def samples(self) -> list[tuple[float, float]]:
+        return self.belief.samples
+
     def _learn(self, obs: Observation) -> None:
-        if obs.car_active and obs.car_xy_meas_m is not None:
-            path = self.world.path
-            self._lateral_m.append(lateral_offset_m(path, obs.theta_meas_m, obs.car_xy_meas_m))
-        if self.planner.config.variant.learns and obs.car_active:
-            h = float(self.profile.mean(obs.car_time_s))
-            if self.noise_scale is not None:  # the innovation before the sample is learned
-                reg = self.regression
-                e, s = innovation(
-                    reg.basis, reg.posterior, reg.noise_var, h, obs.theta_dot_meas_mps
-                )
-                self.noise_scale = self.noise_scale.update(e, s)
-            self.regression.update(h, obs.theta_dot_meas_mps)
-            self.samples.append((h, obs.theta_dot_meas_mps))
+        self.belief.learn(obs)
 
     def _inputs(self, obs: Observation) -> PlanInputs:
         return PlanInputs(
@@ -188,12 +199,8 @@ class Mission:
 
     def _rendezvous_offset(self, obs: Observation) -> tuple[float, float]:
         """Where the car's lane lies off the centreline at the planned rendezvous (m)."""
-        if not self._lateral_m:
-            return (0.0, 0.0)
-        lateral = sum(self._lateral_m) / len(self._lateral_m)
         theta = self._aim_theta_m if self._aim_theta_m is not None else obs.theta_meas_m
-        n = left_normal(self.world.path, theta)
-        return (float(lateral * n[0]), float(lateral * n[1]))
+        return self.belief.lane_offset_m(theta)
 
     # -- flying -----------------------------------------------------------------------------
     def _fly_legs(self, legs: list[_Leg], duration_s: float) -> None:
@@ -269,62 +276,103 @@ class Mission:
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self) -> MissionResult:
-        c = self.config
-        ts = c.time_step_s
-        log: list[StepRecord] = []
+        """Fly the whole mission on the mission's own world (one drone, one car, one clock)."""
         # The paper's initial data: `warmup_steps` samples, the last one taken now.  The reset
         # observation is one step older and is not learned from.
         obs = self.world.reset()
-        for _ in range(c.warmup_steps):
+        for _ in range(self.config.warmup_steps):
             obs = self.world.step()
             self._learn(obs)
-        st = _State(
+        self.start(obs)
+        while self.step():
+            self.observe(self.world.step())
+        return self.result()
+
+    def start(self, obs: Observation) -> None:
+        """Begin at the car's observation `obs` (the regression has learned up to it)."""
+        self._st = _State(
             phase="deciding" if self.planner.config.variant.uses_ocp else "pursuing",
             world_t0=obs.world_time_s,
         )
-        k = 0
-        while True:
-            t = k * ts
-            car_prev = np.asarray(obs.car_xy_m, dtype=float)
-            plan, rho = None, math.nan
-            if st.phase == "deciding":
-                plan, rho = self._deciding(obs, t, st)
-            elif st.phase == "pursuing":
-                self._pursuing(obs, t, st)
-            if st.phase == "committed":
-                cplan = self._committed(obs, t, st)
-                plan = plan or cplan
-            uas_prev, energy_prev, phase = self.uas.position_m.copy(), self.uas.energy_J, st.phase
-            self._act(plan, t, st)
-            # The row is the state at the start of the step, when obs was taken and plan made,
-            # and the phase the step was flown in.
-            log.append(self._row(t, obs, plan, rho, phase, uas_prev, energy_prev))
-            shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
-            self.world.render(
-                (float(self.uas.position_m[0]), float(self.uas.position_m[1])),
-                [tuple(map(float, w)) for w in shown.waypoints_m] if shown else [],
-            )
+        self._obs, self._k, self._log = obs, 0, []
 
-            k += 1  # the step [t, t + T_s] has been flown
-            if self.uas.depleted:
-                st.outcome, st.reason = "failure", "battery depleted"
-                break
-            if st.phase == "done":
-                break
-            if k * ts >= c.max_duration_s - 1e-9:
-                st.outcome, st.reason = "failure", f"not landed within {c.max_duration_s:.0f} s"
-                break
+    @property
+    def phase(self) -> Phase:
+        """The loop's phase now ("done" once the mission has ended)."""
+        assert self._st is not None, "start() the mission first"
+        return "done" if self._st.outcome is not None else self._st.phase
 
-            obs = self.world.step()
+    @property
+    def decision(self) -> Decision | None:
+        """The decision once taken (proceed or abort), else None."""
+        return self._st.decision if self._st is not None else None
+
+    @property
+    def last_plan(self) -> Plan | None:
+        """The plan the last step made (None when it made none)."""
+        return self._last_step_plan
+
+    def step(self) -> bool:
+        """Plan and fly the step [t, t + T_s] from the current observation, and record it.
+        True while the mission goes on (then `observe` the car's next observation)."""
+        st, obs, c = self._st, self._obs, self.config
+        assert st is not None and obs is not None, "start() the mission first"
+        ts = c.time_step_s
+        t = self._k * ts
+        car_prev = np.asarray(obs.car_xy_m, dtype=float)
+        plan, rho = None, math.nan
+        if st.phase == "deciding":
+            plan, rho = self._deciding(obs, t, st)
+        elif st.phase == "pursuing":
+            self._pursuing(obs, t, st)
+        if st.phase == "committed":
+            cplan = self._committed(obs, t, st)
+            plan = plan or cplan
+        uas_prev, energy_prev, phase = self.uas.position_m.copy(), self.uas.energy_J, st.phase
+        self._act(plan, t, st)
+        # The row is the state at the start of the step, when obs was taken and plan made,
+        # and the phase the step was flown in.
+        self._log.append(self._row(t, obs, plan, rho, phase, uas_prev, energy_prev))
+        self._last_step_plan = plan
+        shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
+        self.world.render(
+            (float(self.uas.position_m[0]), float(self.uas.position_m[1])),
+            [tuple(map(float, w)) for w in shown.waypoints_m] if shown else [],
+        )
+
+        self._k += 1  # the step [t, t + T_s] has been flown
+        self._prev = (uas_prev, car_prev)
+        if self.uas.depleted:
+            st.outcome, st.reason = "failure", "battery depleted"
+            return False
+        if st.phase == "done":
+            return False
+        if self._k * ts >= c.max_duration_s - 1e-9:
+            st.outcome, st.reason = "failure", f"not landed within {c.max_duration_s:.0f} s"
+            return False
+        return True
+
+    def observe(self, obs: Observation) -> None:
+        """The car's observation after the step just flown: learn from it (unless the belief
+        is shared and learns outside) and check whether the UAS met the car."""
+        st = self._st
+        assert st is not None and self._prev is not None, "step() the mission first"
+        self._obs = obs
+        if self._owns_belief:
             self._learn(obs)
-            if st.phase in ("committed", "pursuing") and obs.car_active:
-                car_now = np.asarray(obs.car_xy_m, dtype=float)
-                if (
-                    _closest_approach(uas_prev, self.uas.position_m, car_prev, car_now)
-                    <= c.capture_radius_m
-                ):
-                    self._capture(car_now, k * ts, st)
-        return self._result(st, k * ts, log)
+        uas_prev, car_prev = self._prev
+        if st.phase in ("committed", "pursuing") and obs.car_active:
+            car_now = np.asarray(obs.car_xy_m, dtype=float)
+            if (
+                _closest_approach(uas_prev, self.uas.position_m, car_prev, car_now)
+                <= self.config.capture_radius_m
+            ):
+                self._capture(car_now, self._k * self.config.time_step_s, st)
+
+    def result(self) -> MissionResult:
+        """The summary and log of the mission so far (its outcome once `step` returned False)."""
+        assert self._st is not None, "start() the mission first"
+        return self._result(self._st, self._k * self.config.time_step_s, self._log)
 
     # -- the phases: each reads the observation, updates the state, returns what it planned ----
     def _deciding(self, obs: Observation, t: float, st: _State) -> tuple[Plan | None, float]:
