@@ -21,17 +21,16 @@ import subprocess
 import sys
 import tempfile
 import weakref
-from dataclasses import replace
 from typing import IO, Any
 
 import numpy as np
 import sumolib
-import traci.constants as tc
 
 from rdv_sumo.core.measurement import MeasurementModel
 from rdv_sumo.core.path import PolylinePath
 from rdv_sumo.core.profile import HistoricalProfile, TabulatedProfile
 from rdv_sumo.worlds.base import Observation, WorldError
+from rdv_sumo.worlds.sumo.car import TrackedCar
 from rdv_sumo.worlds.sumo.config import (
     DemandConfig,
     DriverConfig,
@@ -57,7 +56,6 @@ from rdv_sumo.worlds.sumo.net import SumoNetwork, load_network
 from rdv_sumo.worlds.sumo.networks import resolve_network
 from rdv_sumo.worlds.sumo.route import (
     RouteGeometry,
-    RouteTracker,
     build_route_geometry,
     choose_route,
     walk_profile,
@@ -70,13 +68,6 @@ _ROUTE_ID = "rdv_target_route"
 _VEHICLE_LENGTH_M = 5.0  # SUMO's default passenger car; departPos "base" puts its back at 0
 _POSITION_EPS_M = 0.1  # SUMO inserts "base" vehicles this far beyond their length
 _GUI_MARKERS = 20
-_SUBSCRIPTION = (
-    tc.VAR_SPEED,
-    tc.VAR_DISTANCE,
-    tc.VAR_LANE_ID,
-    tc.VAR_LANEPOSITION,
-    tc.VAR_POSITION,
-)
 # Independent random streams derived from the one mission seed.
 _STREAM_DRIVERS, _STREAM_ROUTE, _STREAM_NOISE, _STREAM_XY_NOISE, _STREAM_DEPART = 1, 2, 3, 4, 5
 
@@ -142,11 +133,7 @@ class SumoWorld:
         self._work_dir: pathlib.Path | None = None
         self._cleanup: weakref.finalize | None = None
         self._files: tuple[list[pathlib.Path], list[pathlib.Path]] | None = None
-        self._tracker: RouteTracker | None = None
-        self._noise_rng = np.random.default_rng([self.seed, _STREAM_NOISE])
-        self._xy_noise_rng = np.random.default_rng([self.seed, _STREAM_XY_NOISE])
-        self._last: Observation | None = None
-        self._depart_time_s = math.nan
+        self._car: TrackedCar | None = None  # the target car, from reset()
         self._time_s = 0.0
         self._gui_ids: list[str] = []
         self._gui_log: IO[str] | None = None
@@ -202,10 +189,6 @@ class SumoWorld:
                 if steps:
                     self._sim.simulationStep(self.config.warmup_s + steps * self._dt)
             self._insert_target()
-            self._tracker = RouteTracker(self.geometry)
-            self._noise_rng = np.random.default_rng([self.seed, _STREAM_NOISE])
-            self._xy_noise_rng = np.random.default_rng([self.seed, _STREAM_XY_NOISE])
-            self._last, self._depart_time_s = None, math.nan
             self._wait_for_departure()
             obs = self._observe()
         except BaseException:
@@ -222,7 +205,7 @@ class SumoWorld:
         except Exception as exc:  # libsumo/traci TraCIException
             # libsumo raises (after completing the step) when a subscribed vehicle was removed
             # by someone else; that is the "removed" fault, anything else is SUMO failing.
-            if not self._forget_removed_target():
+            if self._car is None or not self._car.forget_if_removed(self._sim):
                 raise WorldError(
                     f"SUMO failed during a step at t = {self._time_s:g} s: {exc}"
                 ) from None
@@ -308,9 +291,14 @@ class SumoWorld:
             route_length_m=self.geometry.length_m,
             route_origin_edge=self.route_edges[0],
             route_destination_edge=self.route_edges[-1],
-            target_depart_time_s=(None if math.isnan(self._depart_time_s) else self._depart_time_s),
+            target_depart_time_s=self._depart_time_or_none(),
             target_speed_factor=self.target_driver.speed_factor,
         )
+
+    def _depart_time_or_none(self) -> float | None:
+        if self._car is None or math.isnan(self._car.depart_time_s):
+            return None
+        return self._car.depart_time_s
 
     def close(self) -> None:
         """Stop SUMO and delete the generated files; safe to call more than once."""
@@ -475,20 +463,28 @@ class SumoWorld:
         if _running is not None and _running() is self:
             _running = None
 
-    def add_car(self, vehicle_id: str, type_id: str, depart: str = "now") -> None:
-        """Put a car of vType `type_id` on the target car's route, inserted as the target car
-        is (from rest at the start of the first edge, on the best lane) at `depart` ("now" or
-        a simulation time in s).  The vTypes are TARGET_TYPE and the population's
-        `self.drivers[i].type_id`."""
+    def add_car(
+        self,
+        vehicle_id: str,
+        type_id: str,
+        depart: str = "now",
+        route_edges: tuple[str, ...] | None = None,
+    ) -> None:
+        """Put a car of vType `type_id` on the target car's route (or on `route_edges`),
+        inserted as the target car is (from rest at the start of the first edge, on the best
+        lane) at `depart` ("now" or a simulation time in s).  The vTypes are TARGET_TYPE and
+        the population's `self.drivers[i].type_id`."""
         if self._sim is None:
             raise WorldError("SumoWorld.add_car() called before start() (or after close())")
         sim = self._sim
+        edges = self.route_edges if route_edges is None else tuple(route_edges)
+        route_id = _ROUTE_ID if route_edges is None else f"{_ROUTE_ID}_{vehicle_id}"
         try:
-            if _ROUTE_ID not in sim.route.getIDList():
-                sim.route.add(_ROUTE_ID, list(self.route_edges))
+            if route_id not in sim.route.getIDList():
+                sim.route.add(route_id, list(edges))
             sim.vehicle.add(
                 vehicle_id,
-                _ROUTE_ID,
+                route_id,
                 typeID=type_id,
                 depart=depart,
                 departLane="best",
@@ -497,13 +493,19 @@ class SumoWorld:
             )
         except Exception as exc:  # libsumo/traci TraCIException
             raise WorldError(
-                f"SUMO rejected car {vehicle_id!r} on the route "
-                f"{self.route_edges[0]} → {self.route_edges[-1]}: {exc}"
+                f"SUMO rejected car {vehicle_id!r} on the route {edges[0]} → {edges[-1]}: {exc}"
             ) from None
 
     def _insert_target(self) -> None:
         self.add_car(TARGET_ID, TARGET_TYPE)
-        self._sim.vehicle.subscribe(TARGET_ID, list(_SUBSCRIPTION))
+        self._car = TrackedCar(
+            TARGET_ID,
+            self.geometry,
+            self.measurement,
+            np.random.default_rng([self.seed, _STREAM_NOISE]),
+            np.random.default_rng([self.seed, _STREAM_XY_NOISE]),
+        )
+        self._car.subscribe(self._sim)
 
     def _wait_for_departure(self) -> None:
         """Step until SUMO has inserted the car (its first edge may be full)."""
@@ -511,7 +513,8 @@ class SumoWorld:
         for _ in range(max_steps):
             self._sim.simulationStep()
             if TARGET_ID in self._sim.simulation.getDepartedIDList():
-                self._depart_time_s = float(self._sim.vehicle.getDeparture(TARGET_ID))
+                assert self._car is not None
+                self._car.departed(self._sim)
                 if self.gui:
                     self._track_in_gui()
                 return
@@ -529,71 +532,9 @@ class SumoWorld:
             pass
 
     def _observe(self) -> Observation:
-        sim = self._sim
-        self._time_s = float(sim.simulation.getTime())
-        if self._last is not None and not self._last.car_active:
-            return replace(
-                self._last, world_time_s=self._time_s, car_time_s=self._time_s - self._depart_time_s
-            )
-        event = self._fault_event()
-        if event and self._last is None:
-            raise WorldError(
-                f"the target car was {event} in the step it departed; choose a longer route"
-            )
-        if event:
-            assert self._last is not None
-            self._last = replace(
-                self._last,
-                world_time_s=self._time_s,
-                car_time_s=self._time_s - self._depart_time_s,
-                car_active=False,
-                event=event,
-            )
-            return self._last
-        res = sim.vehicle.getSubscriptionResults(TARGET_ID)
-        assert self._tracker is not None
-        theta, scale = self._tracker.locate(
-            res[tc.VAR_LANE_ID], res[tc.VAR_LANEPOSITION], res[tc.VAR_DISTANCE]
-        )
-        theta_dot = float(res[tc.VAR_SPEED]) * scale
-        theta_meas, theta_dot_meas = self.measurement.measure(theta, theta_dot, self._noise_rng)
-        x, y = res[tc.VAR_POSITION]
-        # GNSS-like: the same position noise on x and y, from a stream of its own.
-        ex, ey = self.measurement.position_noise_std_m * self._xy_noise_rng.standard_normal(2)
-        self._last = Observation(
-            world_time_s=self._time_s,
-            car_time_s=self._time_s - self._depart_time_s,
-            theta_true_m=float(theta),
-            theta_dot_true_mps=theta_dot,
-            theta_meas_m=float(theta_meas),
-            theta_dot_meas_mps=float(theta_dot_meas),
-            car_xy_m=(float(x), float(y)),
-            car_xy_meas_m=(float(x + ex), float(y + ey)),
-        )
-        return self._last
-
-    def _forget_removed_target(self) -> bool:
-        """True (and the subscription dropped) when the car has vanished from SUMO."""
-        if TARGET_ID in self._sim.vehicle.getIDList():
-            return False
-        try:
-            self._sim.vehicle.unsubscribe(TARGET_ID)
-        except Exception:  # already unsubscribed
-            pass
-        return True
-
-    def _fault_event(self) -> str:
-        """'arrived', 'teleported' or 'removed' when the car left its route this step, else ''."""
-        sim = self._sim
-        if TARGET_ID in sim.simulation.getArrivedIDList():
-            return "arrived"
-        if TARGET_ID in sim.simulation.getStartingTeleportIDList():
-            return "teleported"
-        # A removed vehicle's subscription comes back empty: no need to scan every vehicle id.
-        res = sim.vehicle.getSubscriptionResults(TARGET_ID)
-        if not res or not res.get(tc.VAR_LANE_ID):
-            return "removed"
-        return ""
+        self._time_s = float(self._sim.simulation.getTime())
+        assert self._car is not None
+        return self._car.observe(self._sim, self._time_s)
 
 
 def _check_seed(seed: int) -> int:

@@ -1,0 +1,132 @@
+"""One tracked car in a running SUMO simulation: its subscription, where it is on its route
+(θ, θ̇), what the UAS measures of it, and whether it has left the route (arrived, teleported,
+removed).  The SUMO world tracks one; the fleet world tracks many in the same simulation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import traci.constants as tc
+
+from rdv_sumo.core.measurement import MeasurementModel
+from rdv_sumo.worlds.base import Observation, WorldError
+from rdv_sumo.worlds.sumo.route import RouteGeometry, RouteTracker
+
+SUBSCRIPTION = (
+    tc.VAR_SPEED,
+    tc.VAR_DISTANCE,
+    tc.VAR_LANE_ID,
+    tc.VAR_LANEPOSITION,
+    tc.VAR_POSITION,
+)
+
+
+class TrackedCar:
+    """A car on `geometry`'s route, observed every step once it has departed.
+
+    `noise_rng` draws the θ/θ̇ measurement noise, `xy_noise_rng` the GNSS x/y noise (streams of
+    their own, so the same seed gives the same observations)."""
+
+    def __init__(
+        self,
+        vehicle_id: str,
+        geometry: RouteGeometry,
+        measurement: MeasurementModel,
+        noise_rng: np.random.Generator,
+        xy_noise_rng: np.random.Generator,
+    ) -> None:
+        self.vehicle_id = vehicle_id
+        self.geometry = geometry
+        self.measurement = measurement
+        self.tracker = RouteTracker(geometry)
+        self.noise_rng = noise_rng
+        self.xy_noise_rng = xy_noise_rng
+        self.last: Observation | None = None
+        self.depart_time_s = math.nan
+
+    def subscribe(self, sim: Any) -> None:
+        sim.vehicle.subscribe(self.vehicle_id, list(SUBSCRIPTION))
+
+    def departed(self, sim: Any) -> None:
+        """SUMO has inserted the car: its clock starts at its departure time."""
+        self.depart_time_s = float(sim.vehicle.getDeparture(self.vehicle_id))
+
+    @property
+    def active(self) -> bool:
+        """Departed and still on its route."""
+        return self.last is None or self.last.car_active
+
+    def observe(
+        self, sim: Any, time_s: float, arrived: Any = None, teleported: Any = None
+    ) -> Observation:
+        """The car at SUMO time `time_s`; once it has left, the last observation, re-timed.
+        `arrived`, `teleported`: this step's SUMO id lists when the caller already has them."""
+        if self.last is not None and not self.last.car_active:
+            return replace(self.last, world_time_s=time_s, car_time_s=time_s - self.depart_time_s)
+        event = self.fault_event(sim, arrived, teleported)
+        if event and self.last is None:
+            raise WorldError(
+                f"the target car was {event} in the step it departed; choose a longer route"
+            )
+        if event:
+            assert self.last is not None
+            self.last = replace(
+                self.last,
+                world_time_s=time_s,
+                car_time_s=time_s - self.depart_time_s,
+                car_active=False,
+                event=event,
+            )
+            return self.last
+        res = sim.vehicle.getSubscriptionResults(self.vehicle_id)
+        theta, scale = self.tracker.locate(
+            res[tc.VAR_LANE_ID], res[tc.VAR_LANEPOSITION], res[tc.VAR_DISTANCE]
+        )
+        theta_dot = float(res[tc.VAR_SPEED]) * scale
+        theta_meas, theta_dot_meas = self.measurement.measure(theta, theta_dot, self.noise_rng)
+        x, y = res[tc.VAR_POSITION]
+        # GNSS-like: the same position noise on x and y, from a stream of its own.
+        ex, ey = self.measurement.position_noise_std_m * self.xy_noise_rng.standard_normal(2)
+        self.last = Observation(
+            world_time_s=time_s,
+            car_time_s=time_s - self.depart_time_s,
+            theta_true_m=float(theta),
+            theta_dot_true_mps=theta_dot,
+            theta_meas_m=float(theta_meas),
+            theta_dot_meas_mps=float(theta_dot_meas),
+            car_xy_m=(float(x), float(y)),
+            car_xy_meas_m=(float(x + ex), float(y + ey)),
+        )
+        return self.last
+
+    def forget_if_removed(self, sim: Any, vehicle_ids: Any = None) -> bool:
+        """True (and the subscription dropped) when the car has vanished from SUMO;
+        `vehicle_ids`: SUMO's vehicle ids when the caller already has them."""
+        ids = sim.vehicle.getIDList() if vehicle_ids is None else vehicle_ids
+        if self.vehicle_id in ids:
+            return False
+        try:
+            sim.vehicle.unsubscribe(self.vehicle_id)
+        except Exception:  # already unsubscribed
+            pass
+        return True
+
+    def fault_event(self, sim: Any, arrived: Any = None, teleported: Any = None) -> str:
+        """'arrived', 'teleported' or 'removed' when the car left its route this step, else ''."""
+        if arrived is None:
+            arrived = sim.simulation.getArrivedIDList()
+        if self.vehicle_id in arrived:
+            return "arrived"
+        if teleported is None:
+            teleported = sim.simulation.getStartingTeleportIDList()
+        if self.vehicle_id in teleported:
+            return "teleported"
+        # A removed vehicle's subscription comes back empty: no need to scan every vehicle id.
+        res = sim.vehicle.getSubscriptionResults(self.vehicle_id)
+        if not res or not res.get(tc.VAR_LANE_ID):
+            return "removed"
+        return ""
