@@ -88,6 +88,14 @@ def _draw_route(
     network: SumoNetwork, target: TargetConfig, rng: np.random.Generator
 ) -> tuple[str, ...]:
     """A route of length [min, max] between random car edges, drawn by `rng`."""
+    return draw_routes(network, target, rng, 1)[0]
+
+
+def draw_routes(
+    network: SumoNetwork, target: TargetConfig, rng: np.random.Generator, count: int
+) -> list[tuple[str, ...]]:
+    """Up to `count` routes of length [min, max] between random car edges, drawn by `rng` and
+    routed in one duarouter run (at least one, else a WorldError)."""
     edges = [e for e in network.car_edges() if e.getLength() >= _MIN_ORIGIN_EDGE_M]
     if len(edges) < 2:
         raise WorldError(
@@ -95,15 +103,17 @@ def _draw_route(
             "give origin_edge and destination_edge"
         )
     mids = np.array([_midpoint(e) for e in edges])
+    candidates = max(_CANDIDATE_ROUTES, 2 * count)
     trips = []
-    for i in range(_CANDIDATE_ROUTES * 20):  # rejection sampling on the straight-line distance
+    for i in range(candidates * 20):  # rejection sampling on the straight-line distance
         a, b = rng.integers(len(edges), size=2)
         dist = float(np.linalg.norm(mids[a] - mids[b]))
         if a != b and 0.5 * target.min_route_length_m <= dist <= target.max_route_length_m:
             trips.append((f"c{i}", edges[a].getID(), edges[b].getID(), []))
-        if len(trips) == _CANDIDATE_ROUTES:
+        if len(trips) == candidates:
             break
     routes = route_trips(network, trips, ignore_errors=True) if trips else {}
+    chosen = []
     for trip_id, *_ in trips:  # the drawn order decides, so the choice depends on the seed only
         edge_ids = routes.get(trip_id)
         if edge_ids and (
@@ -111,12 +121,16 @@ def _draw_route(
             <= route_length_m(network, edge_ids)
             <= target.max_route_length_m
         ):
-            return edge_ids
-    raise WorldError(
-        f"no route of {target.min_route_length_m:g}–{target.max_route_length_m:g} m "
-        f"found in network {network.path.name} among {len(trips)} random trips; "
-        "widen [sumo.target] min/max_route_length_m or give origin and destination"
-    )
+            chosen.append(edge_ids)
+            if len(chosen) == count:
+                break
+    if not chosen:
+        raise WorldError(
+            f"no route of {target.min_route_length_m:g}–{target.max_route_length_m:g} m "
+            f"found in network {network.path.name} among {len(trips)} random trips; "
+            "widen [sumo.target] min/max_route_length_m or give origin and destination"
+        )
+    return chosen
 
 
 def _midpoint(edge: sumolib.net.edge.Edge) -> tuple[float, float]:

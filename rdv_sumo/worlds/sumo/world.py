@@ -211,14 +211,16 @@ class SumoWorld:
                 ) from None
         return self._observe()
 
-    def default_profile(self) -> TabulatedProfile:
-        """θ̇_h(t) from the speed limits along the route × the population's mean speed factor."""
+    def default_profile(self, geometry: RouteGeometry | None = None) -> TabulatedProfile:
+        """θ̇_h(t) from the speed limits along the route (the target car's, or `geometry`'s)
+        × the population's mean speed factor."""
+        geometry = self.geometry if geometry is None else geometry
         factors = np.array([d.speed_factor for d in self.drivers])
-        first = self.geometry.edge_spans[0]
+        first = geometry.edge_spans[0]
         scale = (first.theta_end_m - first.theta_start_m) / max(first.lane_length_m, 1e-9)
         depart_theta = first.theta_start_m + (_VEHICLE_LENGTH_M + _POSITION_EPS_M) * scale
         return walk_profile(
-            self.geometry,
+            geometry,
             float(factors.mean()),
             float(factors.std()),
             self.config.drivers.accel_mps2,
