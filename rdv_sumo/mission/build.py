@@ -7,15 +7,17 @@ import dataclasses
 
 import numpy as np
 
+from rdv_sumo.core.path import Path
 from rdv_sumo.core.planner import RendezvousPlanner
 from rdv_sumo.core.profile import HistoricalProfile, LinearDecayProfile
 from rdv_sumo.core.regression import (
     BayesianLinearRegression,
     Posterior,
+    Psi,
     make_psi,
     profile_weights,
 )
-from rdv_sumo.core.spread import NoiseScale
+from rdv_sumo.core.spread import NoiseScale, ProcessSpread
 from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.loop import Mission, MissionResult
@@ -79,13 +81,14 @@ def load_profile(scenario: Scenario, world: World) -> HistoricalProfile:
     return profile_for_mission(scenario, world)
 
 
-def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) -> Mission:
-    """Everything below the world, wired once (the planner is built here, once)."""
-    uas = resolve_uas(scenario, world)
+def make_regression(
+    scenario: Scenario, world: World, profile: HistoricalProfile
+) -> BayesianLinearRegression:
+    """The BLR at its prior: the scenario's, the profile file's, or (no learning) the
+    historical profile itself with no weight uncertainty."""
     m = scenario.mission
     basis = scenario.regression.make_basis()
     if scenario.planner.variant.profile_prior:
-        # No learning: predict with the historical profile itself, and no weight uncertainty.
         speeds = np.asarray(profile.mean(np.arange(0.0, m.max_duration_s, m.time_step_s)))
         w_h = profile_weights(basis, np.linspace(speeds.min() - 1.0, speeds.max() + 1.0, 50))
         prior = Posterior(w_h, 1e-9 * np.eye(basis.dim), 0)
@@ -93,26 +96,51 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
         prior = prior_for_mission(scenario, world, basis)
     else:
         prior = scenario.regression.prior()
-    regression = BayesianLinearRegression(basis, prior, scenario.measurement.speed_noise_std_mps)
-    # ψ must cover every time a plan may query: warm-up, the whole mission and a horizon.
-    horizon = m.warmup_steps * m.time_step_s + m.max_duration_s + scenario.planner.horizon_s + 60.0
-    psi = make_psi(basis, profile, horizon, m.time_step_s)
-    reg = scenario.regression
-    planner = RendezvousPlanner(
+    return BayesianLinearRegression(basis, prior, scenario.measurement.speed_noise_std_mps)
+
+
+def make_mission_psi(
+    scenario: Scenario, profile: HistoricalProfile, warmup_s: float | None = None
+) -> Psi:
+    """ψ covering every time a plan may query: the warm-up (`warmup_s`, default the
+    scenario's warm-up steps), the whole mission and a horizon."""
+    m = scenario.mission
+    if warmup_s is None:
+        warmup_s = m.warmup_steps * m.time_step_s
+    horizon = warmup_s + m.max_duration_s + scenario.planner.horizon_s + 60.0
+    return make_psi(scenario.regression.make_basis(), profile, horizon, m.time_step_s)
+
+
+def make_planner(
+    scenario: Scenario, uas: UASConfig, path: Path, psi: Psi, spread: ProcessSpread
+) -> RendezvousPlanner:
+    """The scenario's planner on `path` (its CasADi problem built here, once)."""
+    return RendezvousPlanner(
         scenario.planner,
         uas,
-        world.path,
+        path,
         psi,
-        basis.dim,
+        scenario.regression.make_basis().dim,
         scenario.risk.confidence_z,
-        spread_for_mission(scenario, world),
+        spread,
         scenario.risk.worst_case,
     )
-    noise = (
-        NoiseScale.prior(scenario.measurement.speed_noise_std_mps, reg.noise_prior_samples)
-        if reg.model == "calibrated"
-        else None
-    )
+
+
+def make_noise_scale(scenario: Scenario) -> NoiseScale | None:
+    """The calibrated model's learned noise at its prior (None for the paper's model)."""
+    reg = scenario.regression
+    if reg.model != "calibrated":
+        return None
+    return NoiseScale.prior(scenario.measurement.speed_noise_std_mps, reg.noise_prior_samples)
+
+
+def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) -> Mission:
+    """Everything below the world, wired once (the planner is built here, once)."""
+    uas = resolve_uas(scenario, world)
+    regression = make_regression(scenario, world, profile)
+    psi = make_mission_psi(scenario, profile)
+    planner = make_planner(scenario, uas, world.path, psi, spread_for_mission(scenario, world))
     return Mission(
         world,
         planner,
@@ -120,9 +148,9 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
         profile,
         uas,
         scenario.risk,
-        m,
+        scenario.mission,
         theta_var_m2=scenario.measurement.position_noise_std_m**2,
-        noise_scale=noise,
+        noise_scale=make_noise_scale(scenario),
     )
 
 
