@@ -1,0 +1,122 @@
+"""What the fleet knows about each ride-share car: one belief (regression) per car, learned once
+per step and shared by every drone that targets it, and one built planner per car's route,
+from which each drone's mission gets its own warm copy."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time
+from dataclasses import dataclass
+
+from rdv_sumo.core.path import Path
+from rdv_sumo.core.planner import RendezvousPlanner
+from rdv_sumo.core.profile import HistoricalProfile
+from rdv_sumo.core.spread import ProcessSpread
+from rdv_sumo.core.uas import UASConfig
+from rdv_sumo.mission.belief import CarBelief
+from rdv_sumo.mission.build import (
+    make_mission_psi,
+    make_noise_scale,
+    make_planner,
+    make_regression,
+)
+from rdv_sumo.mission.scenario import Scenario
+from rdv_sumo.worlds.base import Observation
+from rdv_sumo.worlds.sumo.fleet import RideShareCar, SumoFleetWorld
+
+_PSI_CAR_TIME_S = 1800.0  # ψ covers the car's age when its planner is built and this much more
+
+
+@dataclass(frozen=True)
+class CarView:
+    """The part of a world one mission sees: its car's route and the time step.  The fleet
+    steps the world; the mission only reads its car's observations."""
+
+    path: Path
+    time_step_s: float
+
+    def render(self, uas_xy_m: tuple[float, float], waypoints_m: list) -> None:
+        """Drawing is the fleet world's (all drones at once)."""
+
+
+def fork_planner(base: RendezvousPlanner, uas: UASConfig) -> RendezvousPlanner:
+    """A planner for another drone of the same type on the same route: the built CasADi
+    problem and solvers are shared, the warm start is its own (the depot positions are
+    parameters of the problem)."""
+    if dataclasses.replace(uas, start_m=(0, 0), landing_m=(0, 0), abort_m=(0, 0)) != (
+        dataclasses.replace(base.uas, start_m=(0, 0), landing_m=(0, 0), abort_m=(0, 0))
+    ):
+        raise ValueError("a planner is shared only by drones of one type (the same [uas])")
+    fork = copy.copy(base)
+    fork.uas = uas
+    fork.reset()
+    return fork
+
+
+class CarModel:
+    """One car's belief, its last observation and (once needed) its built planner."""
+
+    def __init__(self, car: RideShareCar, belief: CarBelief, profile: HistoricalProfile) -> None:
+        self.car = car
+        self.belief = belief
+        self.profile = profile
+        self.obs: Observation | None = None
+        self.samples = 0
+        self.planner: RendezvousPlanner | None = None
+
+
+class CarModels:
+    """Beliefs of every car on the road, learned from each step's observations."""
+
+    def __init__(
+        self, scenario: Scenario, world: SumoFleetWorld, uas: UASConfig, spread: ProcessSpread
+    ) -> None:
+        self.scenario = scenario
+        self.world = world
+        self.uas = uas
+        self.spread = spread
+        self.models: dict[str, CarModel] = {}
+        self._profiles: dict[int, HistoricalProfile] = {}
+        self.build_times_s: list[float] = []
+
+    def observe(self, observations: dict[str, Observation]) -> None:
+        """Learn one step: every car's belief from its observation, once.  A car that left
+        keeps its last observation (its drones fly their abort paths)."""
+        for car_id, obs in observations.items():
+            model = self.models.get(car_id)
+            if model is None:
+                model = self._model(car_id)
+                self.models[car_id] = model
+            model.obs = obs
+            model.belief.learn(obs)
+            if obs.car_active:
+                model.samples += 1
+
+    def forget(self, car_id: str) -> None:
+        self.models.pop(car_id, None)
+
+    def _model(self, car_id: str) -> CarModel:
+        car = self.world.cars[car_id]
+        profile = self._profiles.get(car.route_index)
+        if profile is None:
+            profile = self.world.default_profile(car_id)
+            self._profiles[car.route_index] = profile
+        regression = make_regression(self.scenario, self.world.base, profile)
+        learns = self.scenario.planner.variant.learns
+        belief = CarBelief(car.path, regression, profile, learns, make_noise_scale(self.scenario))
+        return CarModel(car, belief, profile)
+
+    def planner(self, car_id: str, uas: UASConfig) -> RendezvousPlanner:
+        """A warm-startable planner for a drone (`uas`) on this car's route: the car's built
+        planner (built at the first call, timed) forked for the drone."""
+        model = self.models[car_id]
+        if model.planner is None:
+            assert model.obs is not None
+            t0 = time.perf_counter()
+            psi = make_mission_psi(
+                self.scenario, model.profile, warmup_s=model.obs.car_time_s + _PSI_CAR_TIME_S
+            )
+            model.planner = make_planner(self.scenario, self.uas, model.car.path, psi, self.spread)
+            self.build_times_s.append(time.perf_counter() - t0)
+        return fork_planner(model.planner, uas)

@@ -1,0 +1,94 @@
+"""The dispatcher: gives a queued order a ready drone of its depot and a candidate car.
+
+A car is a candidate when its route ends within R of the order's destination, at least
+`min_remaining_route_m` of it is still ahead, its belief has learned at least the mission's
+warm-up samples, and fewer than `drones_per_car` drones are on their way to it.  For the
+nearest `max_candidates` candidates the drone's own planner plans the mission's first step
+(the OCP and the risk check, exactly as the mission will); among the plans that are feasible,
+not decided against and whose ρ is within the risk threshold, the cheapest (energy of legs
+1-3) wins, and that mission, already one step flown, is the one the drone flies.  The reason
+names every candidate's plan.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from rdv_sumo.fleet.cars import CarModel
+from rdv_sumo.fleet.config import FleetConfig
+from rdv_sumo.fleet.drones import Drone
+from rdv_sumo.fleet.orders import Order
+from rdv_sumo.mission.loop import Mission
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The dispatcher's answer: the car, the mission (one step flown) and why."""
+
+    car_id: str
+    mission: Mission
+    reason: str
+
+
+def candidates(
+    order: Order,
+    models: dict[str, CarModel],
+    load: dict[str, int],
+    fleet: FleetConfig,
+    min_samples: int,
+) -> list[str]:
+    """The candidate cars for `order`, nearest route end first, at most `max_candidates`."""
+    dest = np.asarray(order.destination_m)
+    found = []
+    for car_id, m in models.items():
+        obs = m.obs
+        if obs is None or not obs.car_active or m.samples < min_samples:
+            continue
+        if load.get(car_id, 0) >= fleet.drones_per_car:
+            continue
+        if m.car.path.length_m - obs.theta_meas_m < fleet.min_remaining_route_m:
+            continue
+        d = float(np.hypot(*(np.asarray(m.car.end_xy_m) - dest)))
+        if d <= fleet.radius_m:
+            found.append((d, car_id))
+    found.sort()
+    return [c for _, c in found[: fleet.max_candidates]]
+
+
+def choose(
+    drone: Drone,
+    cars: list[str],
+    mission_for: Callable[[Drone, str], Mission],
+    max_risk_J: float,
+) -> tuple[Choice | None, str]:
+    """Plan the first step towards each car; the cheapest acceptable plan, or None, and why."""
+    best: tuple[float, str, Mission] | None = None
+    notes = []
+    for car_id in cars:
+        mission = mission_for(drone, car_id)
+        mission.step()
+        plan, row = mission.last_plan, mission.result().log[-1]
+        rho = row.rho_J
+        if plan is None or not plan.ok:
+            notes.append(f"{car_id}: no plan ({plan.status if plan else 'none'})")
+            continue
+        energy = plan.mission_energy_J
+        if mission.phase in ("aborting", "done"):
+            why = mission.decision.reason if mission.decision else "aborts"
+            notes.append(f"{car_id}: E={energy:.0f} J, decided abort ({why})")
+            continue
+        if not (math.isfinite(rho) and rho <= max_risk_J):
+            notes.append(f"{car_id}: E={energy:.0f} J, rho={rho:.0f} J over {max_risk_J:g} J")
+            continue
+        notes.append(f"{car_id}: E={energy:.0f} J, rho={rho:.0f} J")
+        if best is None or energy < best[0]:
+            best = (energy, car_id, mission)
+    if best is None:
+        return None, "; ".join(notes) or "no candidate car"
+    energy, car_id, mission = best
+    reason = f"cheapest acceptable plan: {car_id} (E={energy:.0f} J) of [{'; '.join(notes)}]"
+    return Choice(car_id, mission, reason), reason

@@ -1,0 +1,395 @@
+"""A fleet run: one SUMO simulation, K ride-share cars, the depots' drones and the orders, all
+driven by one clock.  Each step:
+
+    observe   every car's observation; each car's belief learns once
+    orders    release the due ones; a queued order waiting too long is missed
+    agents    every flying drone's mission observes its car and flies one step
+              (`Mission.observe`, `Mission.step`: the single mission's own loop body)
+    dispatch  each queued order, a ready drone of its depot and a candidate car
+    record    every drone's track row
+    world     one SUMO step
+
+A mission that ends returns its drone to the depot (ready again after the turnaround); the
+order is dropped when its drone captured the car, delivered when that car reaches its route's
+end, and after an abort goes back to the queue to wait for the next candidate car (until it has
+been tried `max_attempts` times).  A car that leaves its route sends its drones onto their abort
+paths (the mission sees `car_active = False`); a drone whose mission raises fails alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rdv_sumo.fleet.cars import CarModels, CarView
+from rdv_sumo.fleet.config import FleetScenario
+from rdv_sumo.fleet.dispatch import candidates, choose
+from rdv_sumo.fleet.drones import Drone, make_drones
+from rdv_sumo.fleet.orders import Order, order_schedule, poisson_bound
+from rdv_sumo.fleet.records import FleetSummary, OrderRecord, TrackRecord
+from rdv_sumo.mission.loop import Mission
+from rdv_sumo.mission.profiles import spread_for_mission
+from rdv_sumo.worlds.base import WorldError
+from rdv_sumo.worlds.sumo.fleet import SumoFleetWorld
+
+_STREAM_ORDERS, _STREAM_DESTINATIONS = 21, 22
+_REDISPATCH_S = 5.0  # an order no candidate could take is planned for again this much later
+
+
+@dataclass(frozen=True)
+class StepTiming:
+    """One fleet step's wall times (s) and how many drones solved an OCP in it."""
+
+    time_s: float
+    sumo_s: float
+    fleet_s: float
+    solved: int
+    airborne: int
+
+
+@dataclass
+class FleetResult:
+    """summary (summary.json), orders (orders.parquet), tracks (tracks.parquet), timings;
+    depots and destinations for the figures; network: the network file."""
+
+    summary: FleetSummary
+    orders: list[OrderRecord]
+    tracks: list[TrackRecord]
+    timings: list[StepTiming] = field(default_factory=list)
+    depots: dict[str, tuple[float, float]] = field(default_factory=dict)
+    network_file: str = ""
+
+
+class FleetRun:
+    """The clock of one fleet run; `run()` steps it to the end."""
+
+    def __init__(
+        self,
+        fs: FleetScenario,
+        seed: int,
+        gui: bool = False,
+        on_step: Callable[[FleetRun], None] | None = None,
+    ) -> None:
+        self.fs = fs
+        self.seed = seed
+        sc, fleet = fs.scenario, fs.fleet
+        self.ts = sc.mission.time_step_s
+        self.world = SumoFleetWorld(
+            sc.world_config,
+            seed,
+            self.ts,
+            sc.measurement,
+            cars=fleet.cars,
+            route_pool=fleet.route_pool,
+            stagger_s=fleet.stagger_s,
+            gui=gui,
+        )
+        self.on_step = on_step
+        self.depots = self._depot_positions()
+        self.drones: list[Drone] = make_drones(fleet, sc.uas, self.depots)
+        self.models = CarModels(
+            sc, self.world, self.drones[0].uas, spread_for_mission(sc, self.world.base)
+        )
+        rng = np.random.default_rng([seed, _STREAM_DESTINATIONS])
+        points = self.world.road_points(rng, poisson_bound(fleet))
+        self.orders: list[Order] = order_schedule(
+            fleet, np.random.default_rng([seed, _STREAM_ORDERS]), points
+        )
+        self._next_order = 0
+        self._retry_at: dict[int, float] = {}
+        self.carried: dict[str, list[Order]] = {}  # car → parcels on board
+        self.tracks: list[TrackRecord] = []
+        self.timings: list[StepTiming] = []
+        self.concurrent_max = 0
+        self.missions_flown = 0
+        self.battery_failures = 0
+        self.t = 0.0
+
+    def _depot_positions(self) -> dict[str, tuple[float, float]]:
+        out = {}
+        xmin, ymin, xmax, ymax = self.world.bounds_m
+        for d in self.fs.fleet.depots:
+            xy = d.position_m if d.position_m is not None else self.world.lonlat_to_xy(*d.lonlat)
+            x, y = float(xy[0]), float(xy[1])
+            if not (xmin <= x <= xmax and ymin <= y <= ymax):
+                raise WorldError(
+                    f"{self.fs.scenario.source} [fleet] depot {d.name!r} at ({x:.0f}, {y:.0f}) "
+                    f"lies outside the network x ∈ [{xmin:.0f}, {xmax:.0f}], "
+                    f"y ∈ [{ymin:.0f}, {ymax:.0f}]; move it onto the map"
+                )
+            out[d.name] = (x, y)
+        return out
+
+    # -- the clock --------------------------------------------------------------------------
+    def run(self) -> FleetResult:
+        wall0 = time.perf_counter()
+        try:
+            self.models.observe(self.world.reset())
+            k = 0
+            while True:
+                self.t = k * self.ts
+                t0 = time.perf_counter()
+                self._orders_due()
+                solved = self._fly_agents()
+                solved += self._dispatch()
+                airborne = sum(d.flying for d in self.drones)
+                self.concurrent_max = max(self.concurrent_max, airborne)
+                self._record_tracks()
+                if self.on_step is not None:
+                    self.on_step(self)
+                if self._finished():
+                    break
+                t1 = time.perf_counter()
+                obs = self.world.step()
+                t2 = time.perf_counter()
+                self._cars_moved(obs)
+                self.world.render({d.drone_id: d.position_m for d in self.drones if d.flying})
+                t3 = time.perf_counter()
+                self.timings.append(StepTiming(self.t, t2 - t1, (t3 - t0), solved, airborne))
+                k += 1
+            report = self.world.summary()
+        finally:
+            self.world.close()
+        for d in self.drones:  # a drone still flying at the end has not landed: a failure
+            if d.flying:
+                self.battery_failures += 1
+        return self._result(report, time.perf_counter() - wall0)
+
+    def _finished(self) -> bool:
+        fleet = self.fs.fleet
+        if self.t >= fleet.duration_s + fleet.drain_s - 1e-9:
+            return True
+        if self.t < fleet.duration_s:
+            return False
+        busy = any(d.flying for d in self.drones) or any(o.is_open for o in self.orders)
+        return not busy
+
+    # -- orders -----------------------------------------------------------------------------
+    def _orders_due(self) -> None:
+        timeout = self.fs.fleet.order_timeout_s
+        for o in self.orders:
+            if o.status == "queued" and o.release_time_s <= self.t:
+                if self.t - o.queued_since_s >= timeout - 1e-9:
+                    o.close(
+                        "missed" if o.attempts == 0 else "aborted",
+                        f"no drone and candidate car within {timeout:g} s"
+                        + (
+                            f" (after {o.attempts} aborted attempt(s): {o.reason})"
+                            if o.attempts
+                            else ""
+                        ),
+                    )
+
+    def _cars_moved(self, obs: dict) -> None:
+        """The world stepped: the beliefs learn; a car that left delivers or loses its load."""
+        self.models.observe(obs)
+        for car_id, ob in obs.items():
+            if ob.car_active:
+                continue
+            for o in self.carried.pop(car_id, []):
+                if ob.event == "arrived":
+                    o.delivery_time_s = self.t + self.ts
+                    o.close("delivered", f"{car_id} reached its route's end")
+                else:
+                    o.close("failed", f"{car_id} was {ob.event} with the parcel on board")
+            if not any(d.car == car_id for d in self.drones if d.flying):
+                self.models.forget(car_id)
+
+    # -- agents -----------------------------------------------------------------------------
+    def _fly_agents(self) -> int:
+        """Every flying drone: observe its car, fly one step; returns how many planned."""
+        solved = 0
+        for d in self.drones:
+            if d.mission is None:
+                continue
+            m = d.mission
+            try:
+                m.observe(self.models.models[d.car].obs)
+                if m.phase == "landing" and d.order is not None and d.order.status == "flying":
+                    self._dropped(d)
+                going = m.step() if m.phase != "done" else False
+            except Exception as exc:  # one drone's failure never stops the others
+                self._mission_raised(d, exc)
+                continue
+            if m.last_plan is not None:
+                solved += 1
+            if not going:
+                self._mission_ended(d)
+        return solved
+
+    def _dropped(self, d: Drone) -> None:
+        assert d.order is not None
+        d.order.status, d.order.drop_time_s = "dropped", self.t
+        self.carried.setdefault(d.car, []).append(d.order)
+
+    def _mission_ended(self, d: Drone) -> None:
+        assert d.mission is not None and d.order is not None
+        res = d.mission.result().record
+        o = d.order
+        o.energy_J += float(d.uas.initial_energy_J - (res.energy_left_J or 0.0))
+        o.decision = res.decision or ""
+        d.energy_J = float(res.energy_left_J or 0.0)
+        if res.outcome == "failure" or (res.min_energy_J is not None and res.min_energy_J < 0):
+            self.battery_failures += 1
+            d.retired = True
+            if o.status == "flying":
+                o.close("failed", f"{d.drone_id}: {res.reason}")
+        elif o.status == "flying":  # aborted: wait for the next candidate car, or give up
+            o.reason = res.reason
+            if o.attempts < self.fs.fleet.max_attempts:
+                o.status, o.queued_since_s = "queued", self.t
+            else:
+                o.close("aborted", f"{o.attempts} attempt(s) aborted, the last: {res.reason}")
+        d.mission, d.order = None, None
+        d.ready_at_s = self.t + self.ts + self.fs.fleet.turnaround_s
+        model = self.models.models.get(d.car)
+        if model is not None and model.obs is not None and not model.obs.car_active:
+            if not any(x.car == d.car for x in self.drones if x.flying):
+                self.models.forget(d.car)
+
+    def _mission_raised(self, d: Drone, exc: Exception) -> None:
+        if d.order is not None and d.order.is_open:
+            d.order.close("failed", f"{d.drone_id}: mission raised {type(exc).__name__}: {exc}")
+        d.mission, d.order, d.retired = None, None, True
+        self.battery_failures += 1
+
+    # -- dispatch ---------------------------------------------------------------------------
+    def _dispatch(self) -> int:
+        """Give queued orders drones and cars; returns how many OCPs were solved for it."""
+        fleet, sc = self.fs.fleet, self.fs.scenario
+        solved = 0
+        load: dict[str, int] = {}
+        for d in self.drones:
+            if d.flying and d.order is not None and d.order.status == "flying":
+                load[d.car] = load.get(d.car, 0) + 1
+        for o in self.orders:
+            if o.release_time_s > self.t + 1e-9:
+                break
+            if o.status != "queued" or self._retry_at.get(o.order_id, 0.0) > self.t + 1e-9:
+                continue
+            drone = next((d for d in self.drones if d.depot == o.depot and d.ready(self.t)), None)
+            if drone is None:
+                continue
+            cars = candidates(o, self.models.models, load, fleet, sc.mission.warmup_steps)
+            if not cars:
+                continue
+            choice, why = choose(drone, cars, self._mission_for, sc.risk.max_risk_J)
+            solved += len(cars)
+            if choice is None:
+                o.dispatch = why
+                self._retry_at[o.order_id] = self.t + _REDISPATCH_S
+                continue
+            o.status, o.attempts, o.car, o.drone = (
+                "flying",
+                o.attempts + 1,
+                choice.car_id,
+                drone.drone_id,
+            )
+            o.dispatch, o.decision = choice.reason, ""
+            drone.mission, drone.order, drone.car = choice.mission, o, choice.car_id
+            drone.mission_start_s = self.t
+            load[choice.car_id] = load.get(choice.car_id, 0) + 1
+            self.missions_flown += 1
+        return solved
+
+    def _mission_for(self, drone: Drone, car_id: str) -> Mission:
+        """A mission for `drone` towards `car_id`, started at the car's observation now."""
+        sc = self.fs.scenario
+        model = self.models.models[car_id]
+        mission = Mission(
+            CarView(model.car.path, self.ts),
+            self.models.planner(car_id, drone.uas),
+            model.belief.regression,
+            model.profile,
+            drone.uas,
+            sc.risk,
+            sc.mission,
+            theta_var_m2=sc.measurement.position_noise_std_m**2,
+            belief=model.belief,
+        )
+        assert model.obs is not None
+        mission.start(model.obs)
+        return mission
+
+    # -- records ----------------------------------------------------------------------------
+    def _record_tracks(self) -> None:
+        for d in self.drones:
+            if d.mission is not None:
+                x, y = d.mission.uas.position_m
+                energy, phase = float(d.mission.uas.energy_J), d.mission.phase
+                d.airborne_steps += 1
+            else:
+                (x, y) = d.uas.start_m
+                ready = d.ready(self.t)
+                energy = d.uas.initial_energy_J if ready else d.energy_J
+                phase = "retired" if d.retired else ("landed" if ready else "turnaround")
+            self.tracks.append(
+                TrackRecord(
+                    time_s=self.t,
+                    drone=d.drone_id,
+                    x_m=float(x),
+                    y_m=float(y),
+                    energy_J=float(energy),
+                    phase=phase,
+                    order_id=d.order.order_id if d.order is not None else -1,
+                    car=d.car if d.mission is not None else "",
+                )
+            )
+
+    def _result(self, world_report: dict, wall_s: float) -> FleetResult:
+        fleet, sc = self.fs.fleet, self.fs.scenario
+        records = [o.record() for o in self.orders]
+        count = {
+            k: sum(r.outcome == k for r in records)
+            for k in ("delivered", "aborted", "missed", "failed", "open")
+        }
+        delivered_energy = [r.energy_J for r in records if r.outcome == "delivered"]
+        total_energy = sum(r.energy_J for r in records)
+        steps = max(1, round(self.t / self.ts) + 1)
+        builds = self.models.build_times_s
+        summary = FleetSummary(
+            scenario=sc.name,
+            seed=self.seed,
+            cars=fleet.cars,
+            depots=len(fleet.depots),
+            drones=len(self.drones),
+            duration_s=fleet.duration_s,
+            fleet_time_s=self.t,
+            orders=len(records),
+            deliveries_per_hour=count["delivered"] * 3600.0 / fleet.duration_s,
+            energy_per_delivery_J=(total_energy / count["delivered"]) if delivered_energy else None,
+            drone_utilisation=sum(d.airborne_steps for d in self.drones)
+            / (steps * len(self.drones)),
+            concurrent_missions_max=self.concurrent_max,
+            missions_flown=self.missions_flown,
+            battery_failures=self.battery_failures,
+            planner_builds=len(builds),
+            planner_build_s_median=statistics.median(builds) if builds else None,
+            wall_time_s=wall_s,
+            world=world_report,
+            **count,
+        )
+        return FleetResult(
+            summary,
+            records,
+            self.tracks,
+            self.timings,
+            dict(self.depots),
+            str(self.world.base.network_path),
+        )
+
+
+def run_fleet(fs: FleetScenario, seed: int | None = None, gui: bool = False) -> FleetResult:
+    """Build and run the fleet scenario `fs` (seed: the scenario's unless given)."""
+    seed = fs.scenario.seed if seed is None else seed
+    return FleetRun(fs, seed, gui=gui).run()
+
+
+def with_fleet(fs: FleetScenario, **changes: object) -> FleetScenario:
+    """`fs` with [fleet] fields changed (benchmarks and tests: fleet sizes)."""
+    return dataclasses.replace(fs, fleet=dataclasses.replace(fs.fleet, **changes))
