@@ -65,8 +65,9 @@ class FleetConfig:
     cars: ride-share cars on the roads at any time (K); a car that ends its trip is replaced.
     route_pool: routes drawn by seed for them ([sumo.target] min/max_route_length_m).
     stagger_s: the first cars depart spread over this long before the fleet's clock starts.
-    duration_s: orders are released in [0, duration_s); then the fleet drains (at most
-    drain_s more) until every drone has landed and every carried parcel has arrived.
+    duration_s: orders are released in [0, duration_s); then the fleet drains until every
+    order is closed and every drone has landed, dispatching for at most drain_s more (then
+    the flying drones land and what is still open stays open).
     order_rate_per_h: Poisson rate of orders over all depots (each at a depot drawn uniformly,
     to a destination drawn on the roads independently of the cars); `orders` lists more.
     radius_m (R ≤ 300): a car is a candidate when its route ends this close to the destination

@@ -160,10 +160,15 @@ class FleetRun:
                 self.battery_failures += 1
         return self._result(report, time.perf_counter() - wall0)
 
+    @property
+    def _closing(self) -> bool:
+        """Past the drain: no new missions; the flying ones land (each is bounded in time)."""
+        return self.t >= self.fs.fleet.duration_s + self.fs.fleet.drain_s - 1e-9
+
     def _finished(self) -> bool:
         fleet = self.fs.fleet
-        if self.t >= fleet.duration_s + fleet.drain_s - 1e-9:
-            return True
+        if self._closing:
+            return not any(d.flying for d in self.drones)
         if self.t < fleet.duration_s:
             return False
         busy = any(d.flying for d in self.drones) or any(o.is_open for o in self.orders)
@@ -263,6 +268,8 @@ class FleetRun:
         """Give queued orders drones and cars; returns how many OCPs were solved for it."""
         fleet, sc = self.fs.fleet, self.fs.scenario
         solved = 0
+        if self._closing:
+            return solved
         load: dict[str, int] = {}
         for d in self.drones:
             if d.flying and d.order is not None and d.order.status == "flying":

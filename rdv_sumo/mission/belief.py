@@ -38,13 +38,18 @@ class CarBelief:
         self.noise_scale = noise_scale
         self.samples: list[tuple[float, float]] = []  # (θ̇_h, θ̇_meas) learned, m/s
         # The car's measured offset across the route (its lane): a running mean, so the GNSS
-        # noise averages out while a lane change still shows within a few steps.
-        self.lateral_m: deque[float] = deque(maxlen=LATERAL_WINDOW)
+        # noise averages out while a lane change still shows within a few steps.  The last
+        # measurements are kept and turned into offsets only when a plan asks (a fleet learns
+        # about many cars that no drone is flying to).
+        self._lane_obs: deque[tuple[float, tuple[float, float]]] = deque(maxlen=LATERAL_WINDOW)
+        self._lateral_m: deque[float] = deque(maxlen=LATERAL_WINDOW)
+        self._lateral_pending = 0  # measurements not yet turned into offsets
 
     def learn(self, obs: Observation) -> None:
         """One observation of the car: its lane, and (when learning) one regression sample."""
         if obs.car_active and obs.car_xy_meas_m is not None:
-            self.lateral_m.append(lateral_offset_m(self.path, obs.theta_meas_m, obs.car_xy_meas_m))
+            self._lane_obs.append((obs.theta_meas_m, obs.car_xy_meas_m))
+            self._lateral_pending = min(self._lateral_pending + 1, LATERAL_WINDOW)
         if self.learns and obs.car_active:
             h = float(self.profile.mean(obs.car_time_s))
             if self.noise_scale is not None:  # the innovation before the sample is learned
@@ -56,10 +61,20 @@ class CarBelief:
             self.regression.update(h, obs.theta_dot_meas_mps)
             self.samples.append((h, obs.theta_dot_meas_mps))
 
+    @property
+    def lateral_m(self) -> deque[float]:
+        """The last measured offsets of the car across the route (m, left positive)."""
+        if self._lateral_pending:
+            for theta, xy in list(self._lane_obs)[-self._lateral_pending :]:
+                self._lateral_m.append(lateral_offset_m(self.path, theta, xy))
+            self._lateral_pending = 0
+        return self._lateral_m
+
     def lane_offset_m(self, theta_m: float) -> tuple[float, float]:
         """Where the car's lane lies off the centreline at θ = `theta_m` (m, x and y)."""
-        if not self.lateral_m:
+        lateral_m = self.lateral_m
+        if not lateral_m:
             return (0.0, 0.0)
-        lateral = sum(self.lateral_m) / len(self.lateral_m)
+        lateral = sum(lateral_m) / len(lateral_m)
         n = left_normal(self.path, theta_m)
         return (float(lateral * n[0]), float(lateral * n[1]))

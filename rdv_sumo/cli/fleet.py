@@ -1,0 +1,71 @@
+"""`rdv-sumo fleet SCENARIO`: one SUMO run with the scenario's ride-share cars, depots, drones
+and orders; writes orders.parquet, tracks.parquet, summary.json, map.png and timeline.png."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import pandas as pd
+
+from rdv_sumo.outputs import write_figure, write_summary, write_table
+
+
+def human_fleet_summary(s: dict) -> str:
+    return "\n".join(
+        [
+            f"scenario   {s['scenario']}  (seed {s['seed']}; {s['cars']} cars, "
+            f"{s['drones']} drones at {s['depots']} depots)",
+            f"orders     {s['orders']}: {s['delivered']} delivered, {s['aborted']} aborted, "
+            f"{s['missed']} missed, {s['failed']} failed, {s['open']} open",
+            f"rate       {s['deliveries_per_hour']:.0f} deliveries/h; utilisation "
+            f"{s['drone_utilisation']:.2f}; at most {s['concurrent_missions_max']} missions at once",
+            f"battery    {s['battery_failures']} failures",
+        ]
+    )
+
+
+def write_fleet_run(out: Path, result: object, figures: bool = True) -> list[str]:
+    """The run folder: the tables first, the summary last (atomically, each)."""
+    orders = pd.DataFrame([dataclasses.asdict(r) for r in result.orders])
+    tracks = pd.DataFrame([dataclasses.asdict(r) for r in result.tracks])
+    write_table(out / "orders.parquet", orders)
+    write_table(out / "tracks.parquet", tracks)
+    written = ["orders.parquet", "tracks.parquet"]
+    for name in ("map.png", "timeline.png"):
+        (out / name).unlink(missing_ok=True)
+    if figures and len(tracks):
+        from rdv_sumo.viz.fleet import fleet_map, fleet_timeline
+
+        write_figure(out / "map.png", fleet_map(orders, tracks, result.depots, result.network_file))
+        write_figure(out / "timeline.png", fleet_timeline(orders, tracks))
+        written += ["map.png", "timeline.png"]
+    write_summary(out / "summary.json", result.summary.to_dict())
+    return ["summary.json", *written]
+
+
+def cmd_fleet(args: argparse.Namespace) -> int:
+    from rdv_sumo.fleet.config import load_fleet_scenario
+    from rdv_sumo.fleet.run import run_fleet
+    from rdv_sumo.mission.scenario import resolve_scenario_path
+
+    fs = load_fleet_scenario(resolve_scenario_path(args.scenario))
+    seed = fs.scenario.seed if args.seed is None else args.seed
+    out = Path(args.out) if args.out else Path("runs") / f"{fs.name}-seed{seed}"
+    result = run_fleet(fs, seed, gui=args.gui)
+    written = write_fleet_run(out, result, figures=not args.no_figures)
+    print(human_fleet_summary(result.summary.to_dict()))
+    print(f"results    {out}/: {', '.join(written)}")
+    return 0
+
+
+def add_cli(sub: argparse._SubParsersAction, seed_arg: object) -> None:
+    """Register the `fleet` subcommand (`seed_arg`: the command line's seed type)."""
+    p = sub.add_parser("fleet", help="run a fleet: ride-share cars, depots of drones, orders")
+    p.add_argument("scenario", help="fleet scenario TOML file or shipped name (berlin_fleet)")
+    p.add_argument("--seed", type=seed_arg, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--out", default=None, help="output directory (default: runs/NAME-seedN)")
+    p.add_argument("--gui", action="store_true", help="show the run in sumo-gui")
+    p.add_argument("--no-figures", action="store_true", help="skip map.png and timeline.png")
+    p.set_defaults(func=cmd_fleet)

@@ -1,0 +1,160 @@
+"""Fleet runs: many ride-share cars, depots of drones and orders in one real SUMO run on the
+Berlin-Adlershof network (no mocks)."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pandas as pd
+import pytest
+
+from rdv_sumo.cli.main import main
+from rdv_sumo.errors import UserError
+from rdv_sumo.fleet.config import load_fleet_scenario, parse_fleet_scenario
+from rdv_sumo.fleet.run import FleetRun, with_fleet
+from rdv_sumo.mission.scenario import ScenarioError, read_toml, resolve_scenario_path
+from rdv_sumo.outputs import atomic_path
+
+SMALL = {
+    "fleet.cars": 60,
+    "fleet.route_pool": 120,
+    "fleet.stagger_s": 60.0,
+    "fleet.duration_s": 40.0,
+    "fleet.drain_s": 400.0,
+    "fleet.order_rate_per_h": 900.0,
+    "fleet.turnaround_s": 10.0,
+}
+
+
+def _small_file(tmp_path, name="small.toml"):
+    """berlin_fleet.toml with a small fleet (2 drones per depot), written beside the test."""
+    text = resolve_scenario_path("berlin_fleet").read_text()
+    for dotted, value in SMALL.items():
+        key = dotted.split(".")[1]
+        text, n = re.subn(rf"(?m)^{key} = [^#\n]*", f"{key} = {value!r} ", text)
+        assert n == 1, key
+    text = re.sub(r"(?m)^drones = \d+", "drones = 2", text)
+    path = tmp_path / name
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def fleet_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fleet")
+    path = _small_file(tmp)
+    out = tmp / "run"
+    assert main(["fleet", str(path), "--seed", "3", "--out", str(out)]) == 0
+    return path, out
+
+
+@pytest.mark.sumo
+def test_a_fleet_run_writes_every_file_and_delivers(fleet_run):
+    _, out = fleet_run
+    for name in ("orders.parquet", "tracks.parquet", "summary.json", "map.png", "timeline.png"):
+        assert (out / name).is_file(), name
+    s = json.loads((out / "summary.json").read_text())
+    orders = pd.read_parquet(out / "orders.parquet")
+    assert s["orders"] == len(orders) > 0
+    counts = orders["outcome"].value_counts().to_dict()
+    for k in ("delivered", "aborted", "missed", "failed", "open"):
+        assert s[k] == counts.get(k, 0)
+    assert s["delivered"] >= 1 and s["battery_failures"] == 0 and s["failed"] == 0
+    done = orders[orders["outcome"] == "delivered"]
+    assert (done["release_time_s"] <= done["drop_time_s"]).all()
+    assert (done["drop_time_s"] < done["delivery_time_s"]).all()
+    assert (done["energy_J"] > 0).all() and done["car"].str.startswith("ride_").all()
+    assert done["dispatch"].str.startswith("cheapest acceptable plan").all()
+    assert s["deliveries_per_hour"] == pytest.approx(s["delivered"] * 3600 / s["duration_s"])
+
+
+@pytest.mark.sumo
+def test_tracks_hold_every_drone_at_every_step_and_all_land(fleet_run):
+    _, out = fleet_run
+    s = json.loads((out / "summary.json").read_text())
+    tracks = pd.read_parquet(out / "tracks.parquet")
+    steps = tracks["time_s"].nunique()
+    assert len(tracks) == steps * s["drones"] and tracks["drone"].nunique() == s["drones"]
+    assert (tracks["energy_J"] >= 0).all()
+    last = tracks[tracks["time_s"] == tracks["time_s"].max()]
+    assert last["phase"].isin(["landed", "turnaround"]).all()  # nobody left in the air
+    airborne = tracks[~tracks["phase"].isin(["landed", "turnaround"])].groupby("time_s").size()
+    assert int(airborne.max()) == s["concurrent_missions_max"] >= 1
+
+
+@pytest.mark.sumo
+def test_same_seed_gives_the_same_files(fleet_run, tmp_path):
+    path, out = fleet_run
+    again = tmp_path / "again"
+    assert main(["fleet", str(path), "--seed", "3", "--out", str(again), "--no-figures"]) == 0
+    assert (again / "summary.json").read_bytes() == (out / "summary.json").read_bytes()
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(again / "orders.parquet"), pd.read_parquet(out / "orders.parquet")
+    )
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(again / "tracks.parquet"), pd.read_parquet(out / "tracks.parquet")
+    )
+
+
+@pytest.mark.sumo
+def test_a_car_removed_sends_its_drone_home_and_the_others_fly_on(tmp_path):
+    fs = load_fleet_scenario(_small_file(tmp_path), {})
+    fs = with_fleet(fs, duration_s=30.0, drain_s=300.0)
+    removed: dict[str, str] = {}
+
+    def remove_first_target(run: FleetRun) -> None:
+        if removed:
+            return
+        for d in run.drones:
+            if d.mission is not None and d.mission.phase == "deciding" and run.t >= 3.0:
+                run.world.remove_car(d.car)
+                removed[d.drone_id] = d.car
+                return
+
+    run = FleetRun(fs, 3, on_step=remove_first_target)
+    result = run.run()
+    assert removed, "no drone was flying towards a car"
+    ((drone, car),) = removed.items()
+    assert result.summary.world["car_events"]["removed"] >= 1
+    mine = [t for t in result.tracks if t.drone == drone and t.car == car]
+    assert mine[-1].phase == "aborting"  # it flew its abort path home ...
+    assert result.summary.battery_failures == 0  # ... and landed, as did every other drone
+    assert result.summary.delivered >= 1
+
+
+def _fleet_data(**fleet):
+    data = read_toml(resolve_scenario_path("berlin_fleet"))
+    data["fleet"].update(fleet)
+    return data
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ({"radius_m": 400.0}, "radius_m must lie in [1, 300]"),
+        ({"colour": "red"}, "unknown key 'colour'"),
+        ({"depots": []}, "at least one depot"),
+        ({"order_rate_per_h": 0.0}, "no orders"),
+        (
+            {"orders": [{"release_s": 1.0, "depot": "east", "destination_m": [1.0, 2.0]}]},
+            "names depot 'east'",
+        ),
+        ({"cars": "many"}, "'cars' must be an integer"),
+    ],
+)
+def test_bad_fleet_tables_are_one_line_errors(change, words):
+    with pytest.raises(ScenarioError) as err:
+        parse_fleet_scenario(_fleet_data(**change), "x.toml")
+    assert words in str(err.value) and "\n" not in str(err.value)
+    assert str(err.value).startswith("x.toml")
+
+
+def test_a_fleet_needs_a_fleet_table_and_a_depot_on_the_map(tmp_path):
+    data = read_toml(resolve_scenario_path("berlin_adlershof"))
+    with pytest.raises(ScenarioError, match=r"missing table \[fleet\]"):
+        parse_fleet_scenario(data, "plain.toml")
+    assert isinstance(ScenarioError("x"), UserError)
+    fs = parse_fleet_scenario(_fleet_data(), "ok.toml")
+    assert fs.fleet.drones == 90 and fs.fleet.radius_m <= 300
