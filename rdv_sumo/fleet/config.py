@@ -90,7 +90,7 @@ class FleetConfig:
     stagger_s: float = 120.0
     drain_s: float = 900.0
     radius_m: float = 300.0
-    min_remaining_route_m: float = 300.0
+    min_remaining_route_m: float = 500.0
     max_candidates: int = 3
     drones_per_car: int = 1
     turnaround_s: float = 60.0

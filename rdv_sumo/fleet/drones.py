@@ -29,6 +29,7 @@ class Drone:
     car: str = ""
     mission_start_s: float = 0.0
     retired: bool = False
+    returning: bool = False  # its mission's time ran out away from the depot: flying home
     airborne_steps: int = 0
 
     def __post_init__(self) -> None:

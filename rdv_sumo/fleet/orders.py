@@ -62,7 +62,12 @@ class Order:
             attempts=self.attempts,
             decision=self.decision,
             outcome="open" if self.is_open else self.status,  # type: ignore[arg-type]
-            reason=self.reason or f"still {self.status} at the end",
+            reason=(
+                f"still {self.status} at the end"
+                + (f" (last: {self.reason})" if self.reason else "")
+                if self.is_open
+                else self.reason
+            ),
             drop_time_s=self.drop_time_s,
             delivery_time_s=self.delivery_time_s,
             energy_J=self.energy_J,

@@ -213,6 +213,10 @@ class FleetRun:
             if d.mission is None:
                 continue
             m = d.mission
+            if d.returning:
+                if m.fly_home_step() or m.uas.depleted:
+                    self._landed(d)
+                continue
             try:
                 m.observe(self.models.models[d.car].obs)
                 if m.phase == "landing" and d.order is not None and d.order.status == "flying":
@@ -233,29 +237,42 @@ class FleetRun:
         self.carried.setdefault(d.car, []).append(d.order)
 
     def _mission_ended(self, d: Drone) -> None:
+        """The mission is over: its order goes on (dropped), back to the queue or closed."""
         assert d.mission is not None and d.order is not None
         res = d.mission.result().record
         o = d.order
-        o.energy_J += float(d.uas.initial_energy_J - (res.energy_left_J or 0.0))
         o.decision = res.decision or ""
-        d.energy_J = float(res.energy_left_J or 0.0)
-        if res.outcome == "failure" or (res.min_energy_J is not None and res.min_energy_J < 0):
-            self.battery_failures += 1
-            d.retired = True
+        timed_out = res.outcome == "failure" and not d.mission.uas.depleted
+        if res.outcome == "failure" and not timed_out:
             if o.status == "flying":
                 o.close("failed", f"{d.drone_id}: {res.reason}")
         elif o.status == "flying":  # aborted: wait for the next candidate car, or give up
-            o.reason = res.reason
+            o.reason = res.reason + ("; flew home" if timed_out else "")
             if o.attempts < self.fs.fleet.max_attempts:
                 o.status, o.queued_since_s = "queued", self.t
             else:
-                o.close("aborted", f"{o.attempts} attempt(s) aborted, the last: {res.reason}")
-        d.mission, d.order = None, None
+                o.close("aborted", f"{o.attempts} attempt(s) aborted, the last: {o.reason}")
+        if timed_out:
+            d.returning = True  # lands first (`_fly_agents`)
+        else:
+            self._landed(d)
+
+    def _landed(self, d: Drone) -> None:
+        """The drone is back at its depot (or fell): charge its order, free it."""
+        assert d.mission is not None and d.order is not None
+        uas = d.mission.uas
+        d.order.energy_J += float(d.uas.initial_energy_J - uas.energy_J)
+        d.energy_J = float(uas.energy_J)
+        if uas.depleted or uas.min_energy_J < 0:
+            self.battery_failures += 1
+            d.retired = True
+        car = d.car
+        d.mission, d.order, d.returning = None, None, False
         d.ready_at_s = self.t + self.ts + self.fs.fleet.turnaround_s
-        model = self.models.models.get(d.car)
+        model = self.models.models.get(car)
         if model is not None and model.obs is not None and not model.obs.car_active:
-            if not any(x.car == d.car for x in self.drones if x.flying):
-                self.models.forget(d.car)
+            if not any(x.car == car for x in self.drones if x.flying):
+                self.models.forget(car)
 
     def _mission_raised(self, d: Drone, exc: Exception) -> None:
         if d.order is not None and d.order.is_open:

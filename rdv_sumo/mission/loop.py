@@ -369,6 +369,12 @@ class Mission:
             ):
                 self._capture(car_now, self._k * self.config.time_step_s, st)
 
+    def fly_home_step(self) -> bool:
+        """After a mission whose time ran out away from S_A: fly one step towards S_A as fast
+        as the energy left allows (a fleet's drone must land); True once there."""
+        home = np.asarray(self.uas_config.abort_m, dtype=float)
+        return self._fly_home(home, self.config.time_step_s)
+
     def result(self) -> MissionResult:
         """The summary and log of the mission so far (its outcome once `step` returned False)."""
         assert self._st is not None, "start() the mission first"

@@ -1,0 +1,124 @@
+"""Fleet throughput: one Berlin fleet run (one libsumo run, every drone planning every step),
+timed step by step, and deliveries per hour against the fleet size.
+
+For every step of the fleet's clock: the SUMO step (libsumo and the cars' observations:
+`sumo_step_ms`), the whole step (orders, every drone's observe/plan/act, dispatch, the beliefs
+learning, SUMO: `fleet_step_ms`) and how many drones solved an OCP in it.  `per_mission_ms` is
+(fleet_step_ms − sumo_step_ms) / drones that solved, median over the steps in which any did;
+`realtime_factor` is simulated seconds per wall second of the clock's loop (one core).
+`--sizes 1,5,20,50` also runs the scenario with that many drones (spread over the depots,
+shorter order window `--size-duration`) and prints deliveries per hour for each.  The last line
+printed is one JSON object with the figures.
+
+    python benchmarks/fleet.py [--scenario berlin_fleet] [--seed 0] [--duration S] [--sizes 1,5,20,50]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import statistics
+import time
+
+from rdv_sumo.fleet.config import load_fleet_scenario
+from rdv_sumo.fleet.run import FleetRun, with_fleet
+from rdv_sumo.mission.scenario import resolve_scenario_path
+
+
+def spread_drones(fs, drones: int):
+    """`fs` with `drones` drones over its depots (the first ones get the remainder)."""
+    depots = fs.fleet.depots
+    base, extra = divmod(drones, len(depots))
+    counts = [base + (i < extra) for i in range(len(depots))]
+    kept = tuple(
+        dataclasses.replace(d, drones=n) for d, n in zip(depots, counts, strict=True) if n > 0
+    )
+    names = {d.name for d in kept}
+    orders = tuple(o for o in fs.fleet.orders if o.depot in names)
+    return with_fleet(fs, depots=kept, orders=orders)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--scenario", default="berlin_fleet")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=None, help="order window (s)")
+    ap.add_argument("--drain", type=float, default=None, help="drain after it (s)")
+    ap.add_argument(
+        "--sizes", default="", help="fleet sizes for deliveries per hour, e.g. 1,5,20,50"
+    )
+    ap.add_argument("--size-duration", type=float, default=300.0)
+    args = ap.parse_args()
+    fs = load_fleet_scenario(resolve_scenario_path(args.scenario))
+    if args.duration is not None:
+        fs = with_fleet(fs, duration_s=args.duration)
+    if args.drain is not None:
+        fs = with_fleet(fs, drain_s=args.drain)
+
+    t0 = time.perf_counter()
+    result = FleetRun(fs, args.seed).run()
+    wall = time.perf_counter() - t0
+    s = result.summary
+    steps = result.timings
+    solving = [x for x in steps if x.solved > 0]
+    per_mission = [(x.fleet_s - x.sumo_s) / x.solved for x in solving]
+    loop_s = sum(x.fleet_s for x in steps)
+    ts = fs.scenario.mission.time_step_s
+    busy = [x for x in steps if x.airborne >= 50]
+    figures = {
+        "drones": s.drones,
+        "cars": s.cars,
+        "concurrent_missions_max": s.concurrent_missions_max,
+        "steps": len(steps),
+        "steps_with_50_airborne": len(busy),
+        "sumo_step_ms": round(statistics.median(x.sumo_s for x in steps) * 1e3, 3),
+        "fleet_step_ms": round(statistics.median(x.fleet_s for x in steps) * 1e3, 3),
+        "per_mission_ms": round(statistics.median(per_mission) * 1e3, 3) if per_mission else None,
+        "fleet_step_ms_at_50": (
+            round(statistics.median(x.fleet_s for x in busy) * 1e3, 3) if busy else None
+        ),
+        "realtime_factor": round(len(steps) * ts / loop_s, 3) if loop_s else None,
+        "wall_s": round(wall, 1),
+        "planner_build_ms": (
+            round(s.planner_build_s_median * 1e3, 1) if s.planner_build_s_median else None
+        ),
+        "planner_builds": s.planner_builds,
+        "orders": s.orders,
+        "delivered": s.delivered,
+        "deliveries_per_hour": round(s.deliveries_per_hour, 1),
+        "battery_failures": s.battery_failures,
+    }
+    print(
+        f"{args.scenario}, seed {args.seed}: {s.drones} drones, {s.cars} cars, "
+        f"{len(steps)} steps ({wall:.0f} s wall)"
+    )
+    print(
+        f"airborne at once: at most {s.concurrent_missions_max}; {len(busy)} steps with 50 or more"
+    )
+    print(
+        f"step medians: SUMO {figures['sumo_step_ms']} ms, fleet {figures['fleet_step_ms']} ms, "
+        f"per planning drone {figures['per_mission_ms']} ms; "
+        f"realtime factor {figures['realtime_factor']}"
+    )
+    print(
+        f"orders {s.orders}: {s.delivered} delivered ({s.deliveries_per_hour:.0f}/h), "
+        f"{s.aborted} aborted, {s.missed} missed, {s.failed} failed, {s.open} open; "
+        f"battery failures {s.battery_failures}"
+    )
+    if args.sizes:
+        rates = {}
+        for n in (int(v) for v in args.sizes.split(",")):
+            sized = with_fleet(spread_drones(fs, n), duration_s=args.size_duration)
+            r = FleetRun(sized, args.seed).run().summary
+            rates[str(n)] = round(r.deliveries_per_hour, 1)
+            print(
+                f"{n:3d} drones: {r.delivered}/{r.orders} delivered, "
+                f"{r.deliveries_per_hour:.0f} deliveries/h, utilisation {r.drone_utilisation:.2f}"
+            )
+        figures["deliveries_per_hour_by_drones"] = rates
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
