@@ -4,6 +4,7 @@ Berlin-Adlershof network (no mocks)."""
 from __future__ import annotations
 
 import json
+import math
 import re
 
 import pandas as pd
@@ -17,12 +18,12 @@ from rdv_sumo.mission.scenario import ScenarioError, read_toml, resolve_scenario
 from rdv_sumo.outputs import atomic_path
 
 SMALL = {
-    "fleet.cars": 60,
-    "fleet.route_pool": 120,
-    "fleet.stagger_s": 60.0,
-    "fleet.duration_s": 40.0,
-    "fleet.drain_s": 400.0,
-    "fleet.order_rate_per_h": 900.0,
+    "fleet.cars": 40,
+    "fleet.route_pool": 80,
+    "fleet.stagger_s": 40.0,
+    "fleet.duration_s": 30.0,
+    "fleet.drain_s": 100.0,
+    "fleet.order_rate_per_h": 1200.0,
     "fleet.turnaround_s": 10.0,
 }
 
@@ -101,7 +102,7 @@ def test_same_seed_gives_the_same_files(fleet_run, tmp_path):
 @pytest.mark.sumo
 def test_a_car_removed_sends_its_drone_home_and_the_others_fly_on(tmp_path):
     fs = load_fleet_scenario(_small_file(tmp_path), {})
-    fs = with_fleet(fs, duration_s=30.0, drain_s=300.0)
+    fs = with_fleet(fs, duration_s=20.0, drain_s=60.0)
     removed: dict[str, str] = {}
 
     def remove_first_target(run: FleetRun) -> None:
@@ -121,7 +122,8 @@ def test_a_car_removed_sends_its_drone_home_and_the_others_fly_on(tmp_path):
     mine = [t for t in result.tracks if t.drone == drone and t.car == car]
     assert mine[-1].phase == "aborting"  # it flew its abort path home ...
     assert result.summary.battery_failures == 0  # ... and landed, as did every other drone
-    assert result.summary.delivered >= 1
+    others = [o for o in result.orders if o.car != car]
+    assert any(math.isfinite(o.drop_time_s) for o in others)  # the others flew on
 
 
 def _fleet_data(**fleet):

@@ -231,7 +231,12 @@ class SumoFleetWorld:
         self._waiting.add(car_id)
 
     def remove_car(self, car_id: str) -> None:
-        """Take a car out of the simulation (a fault: its drones must abort)."""
+        """Take a car out of the simulation (a fault: its drones must abort).  Its subscription
+        goes first, so the next step reports it `removed` (libsumo raises on a subscribed car
+        removed from outside)."""
+        car = self._tracked.get(car_id)
+        if car is not None:
+            self.sim.vehicle.unsubscribe(car_id)
         self.sim.vehicle.remove(car_id)
 
     def render(self, drones_xy_m: dict[str, tuple[float, float]]) -> None:
