@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import json
 import statistics
+import sys
 import time
 
 from rdv_sumo.fleet.config import load_fleet_scenario
@@ -39,25 +40,18 @@ def spread_drones(fs, drones: int):
     return with_fleet(fs, depots=kept, orders=orders)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--scenario", default="berlin_fleet")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--duration", type=float, default=None, help="order window (s)")
-    ap.add_argument("--drain", type=float, default=None, help="drain after it (s)")
-    ap.add_argument(
-        "--sizes", default="", help="fleet sizes for deliveries per hour, e.g. 1,5,20,50"
-    )
-    ap.add_argument("--size-duration", type=float, default=300.0)
-    args = ap.parse_args()
-    fs = load_fleet_scenario(resolve_scenario_path(args.scenario))
-    if args.duration is not None:
-        fs = with_fleet(fs, duration_s=args.duration)
-    if args.drain is not None:
-        fs = with_fleet(fs, drain_s=args.drain)
+def progress(run: FleetRun) -> None:
+    """Every 50 steps, one line on stderr: the clock, drones airborne, orders open."""
+    if round(run.t) % 50 == 0:
+        airborne = sum(d.flying for d in run.drones)
+        open_ = sum(o.is_open for o in run.orders if o.release_time_s <= run.t)
+        print(f"  t = {run.t:5.0f} s: {airborne} airborne, {open_} open", file=sys.stderr)
 
+
+def main_run(fs, seed: int, name: str) -> dict:
+    """The timed fleet run: its figures (printed, and returned for the JSON line)."""
     t0 = time.perf_counter()
-    result = FleetRun(fs, args.seed).run()
+    result = FleetRun(fs, seed, on_step=progress).run()
     wall = time.perf_counter() - t0
     s = result.summary
     steps = result.timings
@@ -90,7 +84,7 @@ def main() -> None:
         "battery_failures": s.battery_failures,
     }
     print(
-        f"{args.scenario}, seed {args.seed}: {s.drones} drones, {s.cars} cars, "
+        f"{name}, seed {seed}: {s.drones} drones, {s.cars} cars, "
         f"{len(steps)} steps ({wall:.0f} s wall)"
     )
     print(
@@ -106,6 +100,39 @@ def main() -> None:
         f"{s.aborted} aborted, {s.missed} missed, {s.failed} failed, {s.open} open; "
         f"battery failures {s.battery_failures}"
     )
+    return figures
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--scenario", default="berlin_fleet")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=None, help="order window (s)")
+    ap.add_argument("--drain", type=float, default=None, help="drain after it (s)")
+    ap.add_argument(
+        "--sizes", default="", help="fleet sizes for deliveries per hour, e.g. 1,5,20,50"
+    )
+    ap.add_argument("--size-duration", type=float, default=300.0)
+    ap.add_argument(
+        "--sweep",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also fly seeds 0..N-1 with --sweep-drones drones and count battery failures",
+    )
+    ap.add_argument("--sweep-drones", type=int, default=12)
+    ap.add_argument("--sweep-duration", type=float, default=120.0)
+    ap.add_argument("--skip-main", action="store_true", help="only the sizes and the sweep")
+    args = ap.parse_args()
+    fs = load_fleet_scenario(resolve_scenario_path(args.scenario))
+    if args.duration is not None:
+        fs = with_fleet(fs, duration_s=args.duration)
+    if args.drain is not None:
+        fs = with_fleet(fs, drain_s=args.drain)
+
+    figures: dict = {}
+    if not args.skip_main:
+        figures = main_run(fs, args.seed, args.scenario)
     if args.sizes:
         rates = {}
         for n in (int(v) for v in args.sizes.split(",")):
@@ -117,6 +144,24 @@ def main() -> None:
                 f"{r.deliveries_per_hour:.0f} deliveries/h, utilisation {r.drone_utilisation:.2f}"
             )
         figures["deliveries_per_hour_by_drones"] = rates
+    if args.sweep:
+        failures, delivered, orders = 0, 0, 0
+        for seed in range(args.sweep):
+            sized = with_fleet(spread_drones(fs, args.sweep_drones), duration_s=args.sweep_duration)
+            r = FleetRun(sized, seed, on_step=progress).run().summary
+            failures += r.battery_failures
+            delivered, orders = delivered + r.delivered, orders + r.orders
+            print(
+                f"seed {seed:2d}: {r.delivered}/{r.orders} delivered, "
+                f"battery failures {r.battery_failures}"
+            )
+        figures["sweep"] = {
+            "seeds": args.sweep,
+            "drones": args.sweep_drones,
+            "orders": orders,
+            "delivered": delivered,
+            "battery_failures": failures,
+        }
     print(json.dumps(figures))
 
 

@@ -1,6 +1,7 @@
 """What the fleet knows about each ride-share car: one belief (regression) per car, learned once
-per step and shared by every drone that targets it, and one built planner per car's route,
-from which each drone's mission gets its own warm copy."""
+per step and shared by every drone that targets it, and one built planner per route (the
+CasADi problem depends on the route and its ψ only), from which each drone's mission gets its
+own warm copy."""
 
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ from rdv_sumo.mission.scenario import Scenario
 from rdv_sumo.worlds.base import Observation
 from rdv_sumo.worlds.sumo.fleet import RideShareCar, SumoFleetWorld
 
-_PSI_CAR_TIME_S = 1800.0  # ψ covers the car's age when its planner is built and this much more
+_PSI_CAR_TIME_S = 1200.0  # ψ covers the first 20 min of a car's trip (and a mission beyond)
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,7 @@ def fork_planner(base: RendezvousPlanner, uas: UASConfig) -> RendezvousPlanner:
 
 
 class CarModel:
-    """One car's belief, its last observation and (once needed) its built planner."""
+    """One car's belief, its profile, its last observation and how many samples it learned."""
 
     def __init__(self, car: RideShareCar, belief: CarBelief, profile: HistoricalProfile) -> None:
         self.car = car
@@ -63,7 +64,6 @@ class CarModel:
         self.profile = profile
         self.obs: Observation | None = None
         self.samples = 0
-        self.planner: RendezvousPlanner | None = None
 
 
 class CarModels:
@@ -78,6 +78,7 @@ class CarModels:
         self.spread = spread
         self.models: dict[str, CarModel] = {}
         self._profiles: dict[int, HistoricalProfile] = {}
+        self._planners: dict[int, RendezvousPlanner] = {}  # route index → built planner
         self.build_times_s: list[float] = []
 
     def observe(self, observations: dict[str, Observation]) -> None:
@@ -108,15 +109,15 @@ class CarModels:
         return CarModel(car, belief, profile)
 
     def planner(self, car_id: str, uas: UASConfig) -> RendezvousPlanner:
-        """A warm-startable planner for a drone (`uas`) on this car's route: the car's built
-        planner (built at the first call, timed) forked for the drone."""
+        """A warm-startable planner for a drone (`uas`) on this car's route: the route's built
+        planner (built at the first call for the route, timed) forked for the drone."""
         model = self.models[car_id]
-        if model.planner is None:
-            assert model.obs is not None
+        route = model.car.route_index
+        built = self._planners.get(route)
+        if built is None:
             t0 = time.perf_counter()
-            psi = make_mission_psi(
-                self.scenario, model.profile, warmup_s=model.obs.car_time_s + _PSI_CAR_TIME_S
-            )
-            model.planner = make_planner(self.scenario, self.uas, model.car.path, psi, self.spread)
+            psi = make_mission_psi(self.scenario, model.profile, warmup_s=_PSI_CAR_TIME_S)
+            built = make_planner(self.scenario, self.uas, model.car.path, psi, self.spread)
+            self._planners[route] = built
             self.build_times_s.append(time.perf_counter() - t0)
-        return fork_planner(model.planner, uas)
+        return fork_planner(built, uas)

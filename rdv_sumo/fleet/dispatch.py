@@ -7,7 +7,8 @@ nearest `max_candidates` candidates the drone's own planner plans the mission's 
 (the OCP and the risk check, exactly as the mission will); among the plans that are feasible,
 not decided against and whose ρ is within the risk threshold, the cheapest (energy of legs
 1-3) wins, and that mission, already one step flown, is the one the drone flies.  The reason
-names every candidate's plan.
+names every candidate's plan.  A car whose plan was not acceptable is planned for again for the
+same order only after a while (`REPLAN_CAR_S`): its prediction changes slowly.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from rdv_sumo.fleet.config import FleetConfig
 from rdv_sumo.fleet.drones import Drone
 from rdv_sumo.fleet.orders import Order
 from rdv_sumo.mission.loop import Mission
+
+REPLAN_CAR_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -40,11 +43,15 @@ def candidates(
     load: dict[str, int],
     fleet: FleetConfig,
     min_samples: int,
+    exclude: set[str] | frozenset[str] = frozenset(),
 ) -> list[str]:
-    """The candidate cars for `order`, nearest route end first, at most `max_candidates`."""
+    """The candidate cars for `order` but `exclude`, nearest route end first, at most
+    `max_candidates`."""
     dest = np.asarray(order.destination_m)
     found = []
     for car_id, m in models.items():
+        if car_id in exclude:
+            continue
         obs = m.obs
         if obs is None or not obs.car_active or m.samples < min_samples:
             continue

@@ -10,7 +10,7 @@ car that leaves its route otherwise than by arriving, with the parcel on board, 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,6 +39,7 @@ class Order:
     delivery_time_s: float = math.nan
     energy_J: float = 0.0
     dispatch: str = ""
+    planned_at_s: dict[str, float] = field(default_factory=dict)  # car → when last planned for
 
     def __post_init__(self) -> None:
         self.queued_since_s = self.release_time_s

@@ -28,7 +28,7 @@ import numpy as np
 
 from rdv_sumo.fleet.cars import CarModels, CarView
 from rdv_sumo.fleet.config import FleetScenario
-from rdv_sumo.fleet.dispatch import candidates, choose
+from rdv_sumo.fleet.dispatch import REPLAN_CAR_S, candidates, choose
 from rdv_sumo.fleet.drones import Drone, make_drones
 from rdv_sumo.fleet.orders import Order, order_schedule, poisson_bound
 from rdv_sumo.fleet.records import FleetSummary, OrderRecord, TrackRecord
@@ -38,7 +38,6 @@ from rdv_sumo.worlds.base import WorldError
 from rdv_sumo.worlds.sumo.fleet import SumoFleetWorld
 
 _STREAM_ORDERS, _STREAM_DESTINATIONS = 21, 22
-_REDISPATCH_S = 5.0  # an order no candidate could take is planned for again this much later
 
 
 @dataclass(frozen=True)
@@ -101,7 +100,6 @@ class FleetRun:
             fleet, np.random.default_rng([seed, _STREAM_ORDERS]), points
         )
         self._next_order = 0
-        self._retry_at: dict[int, float] = {}
         self.carried: dict[str, list[Order]] = {}  # car → parcels on board
         self.tracks: list[TrackRecord] = []
         self.timings: list[StepTiming] = []
@@ -294,19 +292,20 @@ class FleetRun:
         for o in self.orders:
             if o.release_time_s > self.t + 1e-9:
                 break
-            if o.status != "queued" or self._retry_at.get(o.order_id, 0.0) > self.t + 1e-9:
+            if o.status != "queued":
                 continue
             drone = next((d for d in self.drones if d.depot == o.depot and d.ready(self.t)), None)
             if drone is None:
                 continue
-            cars = candidates(o, self.models.models, load, fleet, sc.mission.warmup_steps)
+            recent = {c for c, at in o.planned_at_s.items() if self.t - at < REPLAN_CAR_S}
+            cars = candidates(o, self.models.models, load, fleet, sc.mission.warmup_steps, recent)
             if not cars:
                 continue
             choice, why = choose(drone, cars, self._mission_for, sc.risk.max_risk_J)
             solved += len(cars)
+            o.planned_at_s.update(dict.fromkeys(cars, self.t))
             if choice is None:
                 o.dispatch = why
-                self._retry_at[o.order_id] = self.t + _REDISPATCH_S
                 continue
             o.status, o.attempts, o.car, o.drone = (
                 "flying",
