@@ -160,3 +160,8 @@ def test_a_fleet_needs_a_fleet_table_and_a_depot_on_the_map(tmp_path):
     assert isinstance(ScenarioError("x"), UserError)
     fs = parse_fleet_scenario(_fleet_data(), "ok.toml")
     assert fs.fleet.drones == 90 and fs.fleet.radius_m <= 300
+
+
+def test_a_fleet_scenario_given_to_run_says_to_use_fleet(capsys):
+    assert main(["run", "berlin_fleet"]) == 2
+    assert "run it with `rdv-sumo fleet" in capsys.readouterr().err

@@ -37,31 +37,45 @@ class Choice:
     reason: str
 
 
-def candidates(
-    order: Order,
-    models: dict[str, CarModel],
-    load: dict[str, int],
-    fleet: FleetConfig,
-    min_samples: int,
-    exclude: set[str] | frozenset[str] = frozenset(),
-) -> list[str]:
-    """The candidate cars for `order` but `exclude`, nearest route end first, at most
-    `max_candidates`."""
-    dest = np.asarray(order.destination_m)
-    found = []
+@dataclass(frozen=True)
+class Eligible:
+    """The cars that may take an order this step (any order): active, learned long enough,
+    enough route ahead; their ids and route ends (m, (n, 2))."""
+
+    car_ids: tuple[str, ...]
+    ends_m: np.ndarray
+
+
+def eligible(models: dict[str, CarModel], fleet: FleetConfig, min_samples: int) -> Eligible:
+    ids, ends = [], []
     for car_id, m in models.items():
-        if car_id in exclude:
-            continue
         obs = m.obs
         if obs is None or not obs.car_active or m.samples < min_samples:
             continue
-        if load.get(car_id, 0) >= fleet.drones_per_car:
-            continue
         if m.car.path.length_m - obs.theta_meas_m < fleet.min_remaining_route_m:
             continue
-        d = float(np.hypot(*(np.asarray(m.car.end_xy_m) - dest)))
-        if d <= fleet.radius_m:
-            found.append((d, car_id))
+        ids.append(car_id)
+        ends.append(m.car.end_xy_m)
+    return Eligible(tuple(ids), np.asarray(ends, dtype=float).reshape(-1, 2))
+
+
+def candidates(
+    order: Order,
+    cars: Eligible,
+    load: dict[str, int],
+    fleet: FleetConfig,
+    exclude: set[str] | frozenset[str] = frozenset(),
+) -> list[str]:
+    """The candidate cars for `order` but `exclude`: route end within R of the destination,
+    fewer than `drones_per_car` drones on the way; nearest first, at most `max_candidates`."""
+    if not cars.car_ids:
+        return []
+    d = np.hypot(*(cars.ends_m - np.asarray(order.destination_m)).T)
+    found = []
+    for i in np.flatnonzero(d <= fleet.radius_m):
+        car_id = cars.car_ids[i]
+        if car_id not in exclude and load.get(car_id, 0) < fleet.drones_per_car:
+            found.append((float(d[i]), car_id))
     found.sort()
     return [c for _, c in found[: fleet.max_candidates]]
 

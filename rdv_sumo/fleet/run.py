@@ -28,7 +28,7 @@ import numpy as np
 
 from rdv_sumo.fleet.cars import CarModels, CarView
 from rdv_sumo.fleet.config import FleetScenario
-from rdv_sumo.fleet.dispatch import REPLAN_CAR_S, candidates, choose
+from rdv_sumo.fleet.dispatch import REPLAN_CAR_S, candidates, choose, eligible
 from rdv_sumo.fleet.drones import Drone, make_drones
 from rdv_sumo.fleet.orders import Order, order_schedule, poisson_bound
 from rdv_sumo.fleet.records import FleetSummary, OrderRecord, TrackRecord
@@ -289,6 +289,7 @@ class FleetRun:
         for d in self.drones:
             if d.flying and d.order is not None and d.order.status == "flying":
                 load[d.car] = load.get(d.car, 0) + 1
+        pool = None  # the eligible cars, found once per step when an order needs them
         for o in self.orders:
             if o.release_time_s > self.t + 1e-9:
                 break
@@ -298,7 +299,9 @@ class FleetRun:
             if drone is None:
                 continue
             recent = {c for c, at in o.planned_at_s.items() if self.t - at < REPLAN_CAR_S}
-            cars = candidates(o, self.models.models, load, fleet, sc.mission.warmup_steps, recent)
+            if pool is None:
+                pool = eligible(self.models.models, fleet, sc.mission.warmup_steps)
+            cars = candidates(o, pool, load, fleet, recent)
             if not cars:
                 continue
             choice, why = choose(drone, cars, self._mission_for, sc.risk.max_risk_J)

@@ -286,6 +286,10 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     world_section = world
     allowed = _TOP_KEYS | set(_SECTIONS) | {world_section}
     unknown = sorted(set(data) - allowed)
+    if "fleet" in unknown:
+        raise ScenarioError(
+            f"{where}: a fleet scenario ([fleet] table); run it with `rdv-sumo fleet {where}`"
+        )
     if unknown:
         raise ScenarioError(
             f"{where}: unknown key or table '{unknown[0]}'; allowed are "

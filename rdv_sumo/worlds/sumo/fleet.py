@@ -42,16 +42,11 @@ class RideShareCar:
     route_edges: tuple[str, ...]
     geometry: RouteGeometry
     type_id: str
+    end_xy_m: tuple[float, float]  # where the route ends (network m)
 
     @property
     def path(self) -> PolylinePath:
         return self.geometry.path
-
-    @property
-    def end_xy_m(self) -> tuple[float, float]:
-        """Where the route ends (network m)."""
-        x, y = self.geometry.path.position(self.geometry.path.length_m)
-        return float(x), float(y)
 
 
 class SumoFleetWorld:
@@ -216,8 +211,14 @@ class SumoFleetWorld:
         self.base.add_car(
             car_id, driver.type_id, depart=depart, route_edges=self.routes[route_index]
         )
+        end = geometry.path.position(geometry.path.length_m)
         self.cars[car_id] = RideShareCar(
-            car_id, route_index, self.routes[route_index], geometry, driver.type_id
+            car_id,
+            route_index,
+            self.routes[route_index],
+            geometry,
+            driver.type_id,
+            (float(end[0]), float(end[1])),
         )
         tracked = TrackedCar(
             car_id,
