@@ -120,8 +120,10 @@ def main() -> None:
         metavar="N",
         help="also fly seeds 0..N-1 with --sweep-drones drones and count battery failures",
     )
-    ap.add_argument("--sweep-drones", type=int, default=12)
-    ap.add_argument("--sweep-duration", type=float, default=120.0)
+    ap.add_argument("--sweep-drones", type=int, default=6)
+    ap.add_argument("--sweep-cars", type=int, default=60)
+    ap.add_argument("--sweep-duration", type=float, default=60.0)
+    ap.add_argument("--sweep-drain", type=float, default=120.0)
     ap.add_argument("--skip-main", action="store_true", help="only the sizes and the sweep")
     args = ap.parse_args()
     fs = load_fleet_scenario(resolve_scenario_path(args.scenario))
@@ -147,7 +149,13 @@ def main() -> None:
     if args.sweep:
         failures, delivered, orders = 0, 0, 0
         for seed in range(args.sweep):
-            sized = with_fleet(spread_drones(fs, args.sweep_drones), duration_s=args.sweep_duration)
+            sized = with_fleet(
+                spread_drones(fs, args.sweep_drones),
+                cars=args.sweep_cars,
+                route_pool=2 * args.sweep_cars,
+                duration_s=args.sweep_duration,
+                drain_s=args.sweep_drain,
+            )
             r = FleetRun(sized, seed, on_step=progress).run().summary
             failures += r.battery_failures
             delivered, orders = delivered + r.delivered, orders + r.orders
@@ -158,6 +166,7 @@ def main() -> None:
         figures["sweep"] = {
             "seeds": args.sweep,
             "drones": args.sweep_drones,
+            "cars": args.sweep_cars,
             "orders": orders,
             "delivered": delivered,
             "battery_failures": failures,
