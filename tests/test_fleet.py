@@ -165,3 +165,29 @@ def test_a_fleet_needs_a_fleet_table_and_a_depot_on_the_map(tmp_path):
 def test_a_fleet_scenario_given_to_run_says_to_use_fleet(capsys):
     assert main(["run", "berlin_fleet"]) == 2
     assert "run it with `rdv-sumo fleet" in capsys.readouterr().err
+
+
+def test_orders_are_listed_ones_and_seeded_poisson_ones_in_release_order():
+    import numpy as np
+
+    from rdv_sumo.fleet.orders import order_schedule, poisson_bound
+
+    listed = [{"release_s": 5.0, "depot": "south", "destination_m": [100.0, 200.0]}]
+    fs = parse_fleet_scenario(_fleet_data(orders=listed, duration_s=600.0), "x.toml")
+    points = np.arange(2 * poisson_bound(fs.fleet), dtype=float).reshape(-1, 2)
+
+    def draw(seed):
+        return order_schedule(fs.fleet, np.random.default_rng(seed), points)
+
+    a, b, c = draw(1), draw(1), draw(2)
+    assert [(o.release_time_s, o.depot, o.destination_m) for o in a] == [
+        (o.release_time_s, o.depot, o.destination_m) for o in b
+    ]
+    assert [o.release_time_s for o in a] != [o.release_time_s for o in c]
+    times = [o.release_time_s for o in a]
+    assert times == sorted(times) and max(times) < 600.0
+    assert [o.order_id for o in a] == list(range(len(a)))
+    assert any(o.release_time_s == 5.0 and o.depot == "south" for o in a)
+    expected = fs.fleet.order_rate_per_h * 600.0 / 3600.0  # 667 at 4000/h
+    assert abs((len(a) - 1) - expected) < 4 * expected**0.5
+    assert {o.depot for o in a} == {"north", "south", "west"}
