@@ -75,8 +75,11 @@ class FleetConfig:
     max_candidates: the nearest candidates the dispatcher plans for (one OCP each).
     drones_per_car: at most this many drones sent to one car at once.
     turnaround_s: a landed drone is ready again this long after landing, battery full.
-    max_attempts: an order whose drone aborted waits for the next candidate car (landed at its
-    depot) and is retried until it has been tried this often, then counts as aborted.
+    max_attempts: an order whose drone aborted waits for the next candidate car and is retried
+    until it has been tried this often, then counts as aborted.  wait_in_air: the aborting drone
+    first plans for the next candidate cars from where it is, with the energy it has left
+    (flying its abort path home while none is acceptable); else, once home, the order waits
+    at the depot for the next ready drone.
     order_timeout_s: an order no drone or car can take this long after it was released (or
     last aborted) is missed.
     """
@@ -95,6 +98,7 @@ class FleetConfig:
     drones_per_car: int = 1
     turnaround_s: float = 60.0
     max_attempts: int = 2
+    wait_in_air: bool = True
     order_timeout_s: float = 300.0
 
     def __post_init__(self) -> None:

@@ -28,6 +28,7 @@ class Drone:
     order: Order | None = None
     car: str = ""
     mission_start_s: float = 0.0
+    mission_energy0_J: float = 0.0  # the battery when its mission began (J)
     retired: bool = False
     returning: bool = False  # its mission's time ran out away from the depot: flying home
     airborne_steps: int = 0

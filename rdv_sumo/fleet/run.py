@@ -219,6 +219,9 @@ class FleetRun:
                 m.observe(self.models.models[d.car].obs)
                 if m.phase == "landing" and d.order is not None and d.order.status == "flying":
                     self._dropped(d)
+                if m.phase == "aborting" and self._retarget(d):
+                    solved += 1
+                    continue  # the new mission flew this step
                 going = m.step() if m.phase != "done" else False
             except Exception as exc:  # one drone's failure never stops the others
                 self._mission_raised(d, exc)
@@ -228,6 +231,52 @@ class FleetRun:
             if not going:
                 self._mission_ended(d)
         return solved
+
+    def _retarget(self, d: Drone) -> bool:
+        """The third path, in the air: an aborting drone whose order may be tried again plans
+        for the next candidate cars from where it is, with the energy it has left; True when
+        one is acceptable (the drone now flies that mission)."""
+        fleet, sc, o = self.fs.fleet, self.fs.scenario, d.order
+        if not fleet.wait_in_air or self._closing or o is None or o.status != "flying":
+            return False
+        if o.attempts >= fleet.max_attempts:
+            return False
+        recent = {c for c, at in o.planned_at_s.items() if self.t - at < REPLAN_CAR_S}
+        cars = candidates(
+            o,
+            eligible(self.models.models, fleet, sc.mission.warmup_steps),
+            self._load(),
+            fleet,
+            recent | {d.car},
+        )
+        if not cars:
+            return False
+        old = d.mission
+        assert old is not None
+        here = tuple(float(v) for v in old.uas.position_m)
+
+        def from_here(drone: Drone, car_id: str) -> Mission:
+            return self._mission_for(drone, car_id, here, old.uas.energy_J, old.uas.min_energy_J)
+
+        choice, why = choose(d, cars, from_here, sc.risk.max_risk_J)
+        o.planned_at_s.update(dict.fromkeys(cars, self.t))
+        if choice is None:
+            return False
+        o.energy_J += d.mission_energy0_J - old.uas.energy_J
+        reason = old.decision.reason if old.decision else old.result().record.reason
+        o.attempts, o.car = o.attempts + 1, choice.car_id
+        o.dispatch = f"in the air after an abort ({reason}): {choice.reason}"
+        d.mission, d.car, d.mission_energy0_J = choice.mission, choice.car_id, old.uas.energy_J
+        self.missions_flown += 1
+        return True
+
+    def _load(self) -> dict[str, int]:
+        """Drones on their way to each car (with an order not yet dropped)."""
+        load: dict[str, int] = {}
+        for d in self.drones:
+            if d.flying and d.order is not None and d.order.status == "flying":
+                load[d.car] = load.get(d.car, 0) + 1
+        return load
 
     def _dropped(self, d: Drone) -> None:
         assert d.order is not None
@@ -259,7 +308,7 @@ class FleetRun:
         """The drone is back at its depot (or fell): charge its order, free it."""
         assert d.mission is not None and d.order is not None
         uas = d.mission.uas
-        d.order.energy_J += float(d.uas.initial_energy_J - uas.energy_J)
+        d.order.energy_J += float(d.mission_energy0_J - uas.energy_J)
         d.energy_J = float(uas.energy_J)
         if uas.depleted or uas.min_energy_J < 0:
             self.battery_failures += 1
@@ -285,10 +334,7 @@ class FleetRun:
         solved = 0
         if self._closing:
             return solved
-        load: dict[str, int] = {}
-        for d in self.drones:
-            if d.flying and d.order is not None and d.order.status == "flying":
-                load[d.car] = load.get(d.car, 0) + 1
+        load = self._load()
         pool = None  # the eligible cars, found once per step when an order needs them
         for o in self.orders:
             if o.release_time_s > self.t + 1e-9:
@@ -318,26 +364,38 @@ class FleetRun:
             )
             o.dispatch, o.decision = choice.reason, ""
             drone.mission, drone.order, drone.car = choice.mission, o, choice.car_id
-            drone.mission_start_s = self.t
+            drone.mission_start_s, drone.mission_energy0_J = self.t, drone.uas.initial_energy_J
             load[choice.car_id] = load.get(choice.car_id, 0) + 1
             self.missions_flown += 1
         return solved
 
-    def _mission_for(self, drone: Drone, car_id: str) -> Mission:
-        """A mission for `drone` towards `car_id`, started at the car's observation now."""
+    def _mission_for(
+        self,
+        drone: Drone,
+        car_id: str,
+        start_m: tuple[float, float] | None = None,
+        energy_J: float | None = None,
+        min_energy_J: float | None = None,
+    ) -> Mission:
+        """A mission for `drone` towards `car_id`, started at the car's observation now: from
+        the depot with a full battery, or from `start_m` (m) with `energy_J` left (J)."""
         sc = self.fs.scenario
         model = self.models.models[car_id]
+        uas = drone.uas if start_m is None else dataclasses.replace(drone.uas, start_m=start_m)
         mission = Mission(
             CarView(model.car.path, self.ts),
-            self.models.planner(car_id, drone.uas),
+            self.models.planner(car_id, uas),
             model.belief.regression,
             model.profile,
-            drone.uas,
+            uas,
             sc.risk,
             sc.mission,
             theta_var_m2=sc.measurement.position_noise_std_m**2,
             belief=model.belief,
         )
+        if energy_J is not None:  # the same drone, in the air: its battery as it is
+            mission.uas.energy_J = energy_J
+            mission.uas.min_energy_J = energy_J if min_energy_J is None else min_energy_J
         assert model.obs is not None
         mission.start(model.obs)
         return mission
