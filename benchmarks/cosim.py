@@ -4,7 +4,9 @@ One run of missions; inside it, every `simulationStep` of SUMO is timed (bare SU
 every whole mission step (SUMO + adapter + regression + planner + risk check + UAS), on the same
 traffic states.  Medians are over the steps in which the planner runs (before the parcel is
 dropped); the planner's solves are counted per step (each planning step must make exactly one).
-`overhead_ms` is the median mission step minus the median bare step.  The last line printed is
+`overhead_ms` is the median mission step minus the median bare step.  Each step is timed twice:
+wall clock (the headline figures) and the thread's CPU time (`*_cpu`: what the step computes,
+without the time the process waits for a core on a shared machine).  The last line printed is
 one JSON object with the figures.
 
     python benchmarks/cosim.py [--seeds 3]
@@ -31,17 +33,20 @@ class _TimedSim:
         self._sim, self._sink = sim, sink
 
     def simulationStep(self, *args):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.thread_time()
         out = self._sim.simulationStep(*args)
-        self._sink.append(time.perf_counter() - t0)
+        self._sink.append((time.perf_counter() - w0, time.thread_time() - c0))
         return out
 
     def __getattr__(self, name):
         return getattr(self._sim, name)
 
 
-def timed_mission(scenario, seed: int) -> tuple[list[float], list[float], list[int]]:
-    """(bare SUMO step time, whole mission step time (s), planner solves) of each of one
+Times = tuple[float, float]  # (wall clock, thread CPU), s
+
+
+def timed_mission(scenario, seed: int) -> tuple[list[Times], list[Times], list[int]]:
+    """(bare SUMO step times, whole mission step times, planner solves) of each of one
     mission's steps after the warm-up."""
     world = make_world(scenario, seed)
     mission = build_mission(scenario, world, load_profile(scenario, world))
@@ -53,8 +58,8 @@ def timed_mission(scenario, seed: int) -> tuple[list[float], list[float], list[i
         return solve(*args, **kwargs)
 
     mission.planner.solve = counted  # type: ignore[method-assign]
-    bare: list[float] = []
-    marks: list[float] = []
+    bare: list[Times] = []
+    marks: list[Times] = []
     reset, step = world.reset, world.step
 
     def timed_reset():
@@ -63,7 +68,7 @@ def timed_mission(scenario, seed: int) -> tuple[list[float], list[float], list[i
         return obs
 
     def timed_step():
-        marks.append(time.perf_counter())
+        marks.append((time.perf_counter(), time.thread_time()))
         return step()
 
     solves.append(0)  # the solves of the step before the first world.step()
@@ -84,7 +89,7 @@ def timed_mission(scenario, seed: int) -> tuple[list[float], list[float], list[i
     # whole[i]: from the world step after log row i to the one after row i + 1, i.e. SUMO's
     # step bare_mission[i] and all of row i + 1's work, whose solves are solves[warm + i + 1]
     # (solves[j] counts those made between world steps j and j + 1).
-    whole = [b - a for a, b in zip(marks[warm:], marks[warm + 1 :])]
+    whole = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(marks[warm:], marks[warm + 1 :])]
     n = min(len(whole), len(bare_mission), len(result.log) - 1)
     return bare_mission[:n], whole[:n], solves[warm + 1 : warm + 1 + n]
 
@@ -94,8 +99,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     args = ap.parse_args()
     scenario = load_scenario(ROOT / "scenarios" / "berlin_adlershof.toml")
-    bare: list[float] = []
-    whole: list[float] = []
+    bare: list[Times] = []
+    whole: list[Times] = []
     counts = {0: 0, 1: 0, 2: 0}
     for seed in range(args.seeds):
         b, w, n = timed_mission(scenario, seed)
@@ -104,14 +109,20 @@ def main() -> None:
             if ni == 1:  # a planning step: exactly one solve
                 bare.append(bi)
                 whole.append(wi)
-    bare_ms = statistics.median(bare) * 1e3
-    whole_ms = statistics.median(whole) * 1e3
+    bare_ms = statistics.median(b[0] for b in bare) * 1e3
+    whole_ms = statistics.median(w[0] for w in whole) * 1e3
+    bare_cpu = statistics.median(b[1] for b in bare) * 1e3
+    whole_cpu = statistics.median(w[1] for w in whole) * 1e3
     figures = {
         "steps": len(whole),
         "bare_step_ms": round(bare_ms, 4),
         "mission_step_ms": round(whole_ms, 4),
         "ratio": round(whole_ms / bare_ms, 3),
         "overhead_ms": round(whole_ms - bare_ms, 4),
+        "bare_step_ms_cpu": round(bare_cpu, 4),
+        "mission_step_ms_cpu": round(whole_cpu, 4),
+        "ratio_cpu": round(whole_cpu / bare_cpu, 3),
+        "overhead_ms_cpu": round(whole_cpu - bare_cpu, 4),
         "steps_with_two_solves": counts[2],  # the decision step re-plans in commit mode
     }
     print(f"Berlin-Adlershof, {args.seeds} missions, {len(whole)} planning steps")
@@ -119,6 +130,10 @@ def main() -> None:
     print(
         f"full mission step  median {whole_ms:.3f} ms  ({figures['ratio']:.2f}x bare SUMO, "
         f"{figures['overhead_ms']:.3f} ms more)"
+    )
+    print(
+        f"CPU time: bare {bare_cpu:.3f} ms, mission {whole_cpu:.3f} ms "
+        f"({figures['ratio_cpu']:.2f}x, {figures['overhead_ms_cpu']:.3f} ms more)"
     )
     print(
         f"medians over the {len(whole)} steps with exactly one solve; {counts[2]} step(s) with "

@@ -48,8 +48,9 @@ def param_layout(dim: int, psi_table: int = 0) -> Layout:
     ψ at that clock, the posterior mean and covariance (row-major), S_L and S_A (m), the car's
     measured offset from the route's centreline (m: the lane it drives in), the cost weights
     and Var[θ₀] (m²), and the factor c on the parameter variance (see `core.prediction`).
-    Last, the `psi_table` numbers of Ψ (`Psi.table`): the same for a whole mission, but a
-    parameter so that the problem, and its compiled code, depend on the ψ grid alone."""
+    Last, `psi_table` numbers of Ψ (`Psi.table`; none unless built with `psi_as_parameter`):
+    the same for a whole mission, but a parameter so that the problem, and its compiled code,
+    depend on the ψ grid alone."""
     return Layout(
         (
             ("x0", 2),
