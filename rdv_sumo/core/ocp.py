@@ -252,6 +252,9 @@ def make_solver(problem: Problem, solver: str, max_iterations: int = 100) -> ca.
             "print_status": False,
             "print_time": False,
             "error_on_fail": False,
+            # Nothing reads the parameters' multipliers; without them the compiled solver is
+            # half the code (and half the compile time).
+            "calc_lam_p": False,
         }
         return ca.nlpsol("rdv_sqp", "sqpmethod", problem.nlp, opts)
     opts = {
