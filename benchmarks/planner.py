@@ -179,6 +179,8 @@ def main() -> None:
         "warm_median_ms": max(r["warm_median_ms"] for r in groups.values()),
         "warm_median_ms_paper": groups["paper"]["warm_median_ms"],
         "warm_median_ms_berlin": groups["berlin"]["warm_median_ms"],
+        "rebuild_median_ms_paper": groups["paper"]["rebuild_median_ms"],
+        "rebuild_median_ms_berlin": groups["berlin"]["rebuild_median_ms"],
         "warm_fast_path_share": round(
             sum(r["warm_fast_path_share"] * r["problems"] for r in groups.values()) / problems, 3
         ),
