@@ -40,7 +40,8 @@ class OrderRecord:
 @dataclass(frozen=True)
 class TrackRecord:
     """One drone at the start of one step (s, m, J).  phase: the mission's (deciding,
-    committed, landing, aborting, ...) or 'landed' (at its depot, ready or turning around)."""
+    committed, landing, aborting), 'returning' (its mission's time ran out: flying home),
+    'landed' (at its depot, ready), 'turnaround' (landed, not ready yet) or 'retired'."""
 
     time_s: float
     drone: str

@@ -405,7 +405,8 @@ class FleetRun:
         for d in self.drones:
             if d.mission is not None:
                 x, y = d.mission.uas.position_m
-                energy, phase = float(d.mission.uas.energy_J), d.mission.phase
+                energy = float(d.mission.uas.energy_J)
+                phase = "returning" if d.returning else d.mission.phase
                 d.airborne_steps += 1
             else:
                 (x, y) = d.uas.start_m
