@@ -150,10 +150,12 @@ class Mission:
         the mission, once per step; `regression` and `noise_scale` are its own)."""
         self.world = world
         self.planner = planner
-        self.belief = belief or CarBelief(
-            world.path, regression, profile, planner.config.variant.learns, noise_scale
-        )
-        self._owns_belief = belief is None
+        self._owns_belief = belief is None  # then it learns in `observe`
+        if belief is None:
+            belief = CarBelief(
+                world.path, regression, profile, planner.config.variant.learns, noise_scale
+            )
+        self.belief = belief
         self.profile = profile
         self.uas_config = uas_config
         self.risk = risk_config
