@@ -100,7 +100,8 @@ def compile_time_s(planner: RendezvousPlanner) -> float:
             planner.confidence_z,
             planner.spread,
             planner.worst_case,
-            compiler,
+            planner.shape,
+            compiler=compiler,
         )
         return compiler.compile_s
 
