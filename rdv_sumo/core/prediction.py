@@ -73,14 +73,25 @@ class Prediction:
         mean, var = self.mean_var(T)
         lo, hi = bound_from_m(mean, np.sqrt(var), z, T, self.shape)
         if T.size:
-            grid = np.arange(0.0, float(T.max()) + _ENVELOPE_STEP_S, _ENVELOPE_STEP_S)
-            g_lo = np.maximum.accumulate(self.bound_m(grid, z)[0])
+            grid, g_lo = self._slow_envelope(float(T.max()), z)
             k = np.clip(np.searchsorted(grid, T, side="right") - 1, 0, grid.size - 1)
             lo = np.maximum(lo, g_lo[k])
         return mean, lo, hi
 
+    def _slow_envelope(self, up_to_s: float, z: float) -> tuple[np.ndarray, np.ndarray]:
+        """The running maximum of the low end on the 0.5 s grid, made once per prediction for
+        the whole horizon asked (a risk check asks four times)."""
+        cached = self.__dict__.get("_envelope")
+        if cached is None or cached[0] != z or cached[1][-1] < up_to_s:
+            top = max(up_to_s, _ENVELOPE_SPAN_S)
+            grid = np.arange(0.0, top + _ENVELOPE_STEP_S, _ENVELOPE_STEP_S)
+            cached = (z, grid, np.maximum.accumulate(self.bound_m(grid, z)[0]))
+            self.__dict__["_envelope"] = cached  # a cache, not state: the dataclass stays frozen
+        return cached[1], cached[2]
+
 
 _ENVELOPE_STEP_S = 0.5  # the grid of the slow end's non-receding envelope (s)
+_ENVELOPE_SPAN_S = 200.0  # made this far at once (s): a mission's horizon t_max
 
 
 def bound_from_m(

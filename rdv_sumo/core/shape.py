@@ -94,9 +94,12 @@ class ResidualShape:
         return np.stack([np.interp(T, self.horizon_s, q[:, j]) for j in range(q.shape[1])], -1)
 
     def quantile(self, level: float, horizon_s: np.ndarray | float) -> np.ndarray:
-        """u_ℓ(T) for each horizon T (s)."""
-        rows = self._rows_at(np.asarray(horizon_s))
-        return np.array([np.interp(level, self.levels, r) for r in rows])
+        """u_ℓ(T) for each horizon T (s): the level first, in each bin, then the horizon
+        (as `quantile_ca` writes it)."""
+        q = np.asarray(self.quantiles, dtype=float)
+        at_level = np.array([np.interp(level, self.levels, q[b]) for b in range(q.shape[0])])
+        T = np.atleast_1d(np.asarray(horizon_s, dtype=float))
+        return np.interp(T, self.horizon_s, at_level)
 
     def cdf(self, u: np.ndarray, horizon_s: np.ndarray) -> np.ndarray:
         """G_T(u): the PIT of standardised residuals u at horizons T (0 and 1 beyond the
