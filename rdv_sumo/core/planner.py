@@ -428,10 +428,7 @@ class RendezvousPlanner:
             elapsed += time.perf_counter() - t_start
             plan = self._plan_from(name, z, g, stats, elapsed, committed, p, out)
             if plan.ok:
-                self._warm = (z, lam_x, lam_g)
-                self._warm_committed = committed
-                self._warm_time_s = inputs.car_time_s
-                self._warm_source = name
+                self._keep_warm(z, lam_x, lam_g, committed, inputs, name)
                 break
         if plan is None or not plan.ok:
             plan = self._failed(plan, inputs, committed, elapsed, p, attempts)
@@ -510,33 +507,33 @@ class RendezvousPlanner:
             z_opt, g_opt = sol["x"].full().ravel(), sol["g"].full().ravel()
             plan = self._plan_from("ipopt", z_opt, g_opt, stats, 0.0, committed, p)
             if plan.ok:
-                self._warm = (z_opt, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
-                self._warm_committed, self._warm_time_s = committed, inputs.car_time_s
-                self._warm_source = "ipopt"
+                lam_x, lam_g = sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel()
+                self._keep_warm(z_opt, lam_x, lam_g, committed, inputs, "ipopt")
                 return dataclasses.replace(plan, status=f"ipopt from a phase-1 point ({last})")
         except RuntimeError:
             pass
+        # The point itself, checked row by row like any solver's answer.
         g = self.problem.constraints(z, p).full().ravel()
-        lbx, ubx, lbg, ubg = self._bounds[committed][:4]
-        if not constraints_hold(z, g, dict(lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)):
+        plan = self._plan_from("phase1", z, g, {"success": True}, 0.0, committed, p)
+        if not plan.ok:
             return None
-        self._warm = (z, np.zeros_like(z), np.zeros(g.size))
-        self._warm_committed, self._warm_time_s, self._warm_source = (
-            committed,
-            inputs.car_time_s,
-            "phase1",
-        )
-        return plan_from_solution(
-            self.problem,
-            z,
-            p,
-            True,
-            f"phase-1 point, feasible, not optimal ({last})",
-            0.0,
-            0,
-            committed,
-            self.outputs(z, p),
-        )
+        self._keep_warm(z, np.zeros_like(z), np.zeros(g.size), committed, inputs, "phase1")
+        return dataclasses.replace(plan, status=f"phase-1 point, feasible, not optimal ({last})")
+
+    def _keep_warm(
+        self,
+        z: np.ndarray,
+        lam_x: np.ndarray,
+        lam_g: np.ndarray,
+        committed: bool,
+        inputs: PlanInputs,
+        source: str,
+    ) -> None:
+        """Remember a feasible solution (and which solver found it) as the next warm start."""
+        self._warm = (z, lam_x, lam_g)
+        self._warm_committed = committed
+        self._warm_time_s = inputs.car_time_s
+        self._warm_source = source
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from the heuristic guess)."""
