@@ -3,12 +3,16 @@ CasADi twin, the bound it gives and the non-receding slow end of the risk check.
 
 from __future__ import annotations
 
+import tomllib
+from dataclasses import replace
+from statistics import NormalDist
+
 import casadi as ca
 import numpy as np
 import pytest
 from test_calibrate import _synthetic_run
 
-from rdv_sumo.batch.calibrate import calibration_report, collect, fit_shape
+from rdv_sumo.batch.calibrate import calibration_report, collect, fit_shape, shape_toml
 from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.regression import PolynomialBasis, make_psi
 from rdv_sumo.core.shape import LEVELS, ResidualShape
@@ -140,3 +144,78 @@ def test_calibration_scores_a_shaped_forecast_by_its_own_cdf():
     refit = fit_shape(collect([r[1] for r in runs]), bins=1)
     body = slice(LEVELS.index(0.1), LEVELS.index(0.9) + 1)  # sampling error grows in the tails
     np.testing.assert_allclose(refit.quantiles[0][body], shape.quantiles[0][body], atol=0.15)
+
+
+def _decision_biased_runs(rng: np.random.Generator, count: int, shape: ResidualShape | None):
+    """Runs whose plans err by N(0, 5²) but whose plan at the decision errs by 5·(2 + N(0,
+    0.5²)): the decision comes at a moment the traffic chose, with a law of its own."""
+    runs = []
+    for k in range(count):
+        summary, log = _synthetic_run(rng, 5.0)
+        at = log["time_s"] == summary["decision_time_s"]
+        truth_at = 10.0 * (log.loc[at, "time_s"] + 10.0)
+        log.loc[at, "pred_theta_mean_m"] = truth_at - 5.0 * (2.0 + 0.5 * rng.standard_normal())
+        if shape is not None:
+            summary = {**summary, "residual_shape": shape.to_dict()}
+        runs.append((f"d-{k}", summary, log))
+    return runs
+
+
+def test_the_plan_at_the_decision_is_read_with_its_own_fitted_shape():
+    rng = np.random.default_rng(6)
+    fitted = fit_shape(collect(_decision_biased_runs(rng, 400, None)), bins=1, decision_bins=1)
+    assert fitted.decision is not None and fitted.decision.samples == 400
+    # the decision plans' median residual is +2 sd; every plan's about 0
+    assert fitted.decision.quantile(0.5, 10.0)[0] == pytest.approx(2.0, abs=0.1)
+    assert abs(fitted.quantile(0.5, 10.0)[0]) < 0.1
+    assert fitted.for_decision is fitted.decision
+    plain = replace(fitted, decision=None)
+    assert plain.for_decision is plain
+    # fresh runs: the decision shape covers the decision plans, the plans' shape cannot
+    fresh = _decision_biased_runs(rng, 300, fitted)
+    with_own = calibration_report(collect(fresh))["at_decision"]
+    without = calibration_report(
+        collect([(n, {**s, "residual_shape": plain.to_dict()}, log) for n, s, log in fresh])
+    )["at_decision"]
+    assert 0.92 <= with_own["coverage_95"]["coverage"] <= 0.99
+    assert without["coverage_95"]["coverage"] < 0.7
+    assert with_own["crps_m"] < without["crps_m"]
+
+
+def test_a_decision_shape_round_trips_through_the_registry_table():
+    rng = np.random.default_rng(7)
+    fitted = fit_shape(collect(_decision_biased_runs(rng, 60, None)), bins=2, decision_bins=1)
+    text = shape_toml(fitted, "somewhere")
+    assert "[somewhere.shape.decision]" in text
+    back = ResidualShape.from_dict(tomllib.loads(text)["somewhere"]["shape"])
+    assert back.to_dict() == fitted.to_dict()
+    assert back.decision is not None and len(back.decision.horizon_s) == 1
+    with pytest.raises(ValueError, match="no decision shape of its own"):
+        replace(fitted, decision=fitted)
+    # too few decisions for a decision shape: none is fitted
+    few = fit_shape(collect(_decision_biased_runs(rng, 10, None)), bins=1, decision_bins=1)
+    assert few.decision is None
+
+
+def test_the_paper_model_is_scored_on_the_same_forecasts():
+    """The log's pred_theta_var_paper_m2 gives the paper model's Gaussian of the same plan;
+    its CRPS is the closed form σ[z(2Φ(z) − 1) + 2φ(z) − 1/√π], z = (θ − mean)/σ."""
+    rng = np.random.default_rng(8)
+    runs = []
+    for k in range(20):
+        summary, log = _synthetic_run(rng, 5.0)
+        log["pred_theta_var_paper_m2"] = 1.0  # sd 1 m where the error is 5 m
+        runs.append((f"p-{k}", summary, log))
+    fc = collect(runs)
+    f = fc.table
+    z = (f["truth_m"] - f["mean_m"]).to_numpy() / 1.0
+    phi = np.exp(-0.5 * z**2) / np.sqrt(2 * np.pi)
+    cdf = np.array([NormalDist().cdf(x) for x in z])
+    closed = z * (2 * cdf - 1) + 2 * phi - 1 / np.sqrt(np.pi)
+    np.testing.assert_allclose(f["crps_paper_m"], closed, rtol=1e-9, atol=1e-12)
+    plans = calibration_report(fc)["all_plans"]
+    assert plans["crps_paper_same_forecasts_m"] == pytest.approx(float(np.mean(closed)))
+    assert plans["crps_m"] < plans["crps_paper_same_forecasts_m"]
+    # a log without the column scores no paper model
+    bare = [(n, s, log.drop(columns="pred_theta_var_paper_m2")) for n, s, log in runs]
+    assert calibration_report(collect(bare))["all_plans"]["crps_paper_same_forecasts_m"] is None

@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 
 from rdv_sumo.cli.main import main
+from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.mission.build import make_world, run_scenario
 from rdv_sumo.mission.scenario import load_scenario
 from rdv_sumo.outputs import summary_json
@@ -78,6 +79,27 @@ def test_berlin_missions_decide_in_lockstep(berlin, seed):
     log = pd.DataFrame(result.log)
     assert s["sumo_time_s"] == pytest.approx(log["world_time_s"].iloc[-1])
     _check_log(log, _route_path(berlin, seed), lanes_across=3)
+    _check_bounds(log, s)
+
+
+def _check_bounds(log: pd.DataFrame, summary: dict) -> None:
+    """The logged bound is the shaped one the risk check used: the plans' shape on every
+    deciding row, the decision plans' own at the decision; the paper model's variance of the
+    same forecast lies below the calibrated one (no process term)."""
+    shape = ResidualShape.from_dict(summary["residual_shape"])
+    assert shape.decision is not None  # Berlin's registry entry has one
+    rows = log[log["plan_ok"] & (log["phase"] == "deciding")]
+    horizon = rows["t1_s"] + rows["t2_s"]
+    sd = np.sqrt(rows["pred_theta_var_m2"])
+    at = (rows["time_s"] == summary["decision_time_s"]).to_numpy()
+    for sel, which in ((~at, shape), (at, shape.decision)):
+        lo, hi = which.factors(1.96, horizon[sel].to_numpy())
+        mean = rows["pred_theta_mean_m"][sel]
+        np.testing.assert_allclose(rows["pred_theta_lo_m"][sel], mean + lo * sd[sel], rtol=1e-9)
+        np.testing.assert_allclose(rows["pred_theta_hi_m"][sel], mean + hi * sd[sel], rtol=1e-9)
+    assert at.sum() == 1
+    paper = rows["pred_theta_var_paper_m2"]
+    assert np.all((paper > 0) & (paper < rows["pred_theta_var_m2"]))
 
 
 def test_same_seed_gives_identical_summary_in_and_across_processes(berlin, tmp_path):

@@ -4,7 +4,8 @@ on run folders (summary.json + log.parquet, as `rdv-sumo run`, `batch --keep-log
 
 A forecast is one plan's prediction of θ_d at its planned rendezvous time T = t + t₁ + t₂
 (t₂ to the rendezvous, a wait at the point included), with mean and sd from the log: Gaussian,
-or shaped by the residual quantiles the run's summary.json names (`core.shape`); the truth is
+or shaped by the residual quantiles the run's summary.json names (`core.shape`; the plan at the
+decision with the decision plans' shape, when the shape has one); the truth is
 the car's true θ at T, interpolated in the log (a forecast whose T falls outside the log, or
 where the car had left the route, is not scored).  Scored: every deciding-phase plan, and the
 plan at the decision on its own.
@@ -13,7 +14,9 @@ plan at the decision on its own.
   95 % intervals; the risk check's own bound (the log's pred_theta_lo/hi_m) besides;
 - the PIT histogram (F(θ) in 10 bins: flat when calibrated);
 - CRPS (`scoringrules`: exact for a Gaussian, from 99 quantiles for a shaped forecast), m, and
-  the mean 95 % width, m;
+  the mean 95 % width, m; beside it the CRPS of the paper model's forecast of the same θ (the
+  same mean, its variance ψᵀΣψ + Var θ₀ as the log's pred_theta_var_paper_m2 holds it): the
+  two models scored on the same plans;
 - for committed missions: how often the energy spent from the decision to the end stayed
   within the worst case predicted at the decision.
 """
@@ -23,7 +26,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from statistics import NormalDist
 from typing import Any
@@ -117,14 +120,27 @@ def forecasts_of_run(name: str, summary: dict[str, Any], log: pd.DataFrame) -> p
             "lo_m": lo,
             "hi_m": hi,
             "truth_m": true,
+            # the paper model's sd of the same forecast, where the log has it
+            "sd_paper_m": np.sqrt(
+                np.maximum(rows["pred_theta_var_paper_m2"].to_numpy(float), 0.0)
+                if "pred_theta_var_paper_m2" in rows
+                else np.full(len(rows), np.nan)
+            ),
             "at_decision": np.asarray(
                 at_decision[chosen] if decided_at is not None else np.zeros(len(rows), bool)
             ),
         }
     )
     out = out[ok & (sd > 0)].reset_index(drop=True)
-    shape = summary.get("residual_shape")
-    return _scored(out, ResidualShape.from_dict(shape) if shape else None)
+    d = summary.get("residual_shape")
+    shape = ResidualShape.from_dict(d) if d else None
+    if shape is None or shape.decision is None:
+        return _scored(out, shape)
+    # the plan at the decision is read with the decision plans' own shape, as the risk check did
+    dec = out["at_decision"].to_numpy(bool)
+    parts = [_scored(out[~dec], shape), _scored(out[dec], shape.decision)]
+    joined = pd.concat([p for p in parts if not p.empty])
+    return joined.sort_values("time_s", kind="stable").reset_index(drop=True)
 
 
 _CRPS_LEVELS = np.arange(1, 100) / 100.0  # the quantiles a shaped forecast's CRPS is read at
@@ -140,6 +156,14 @@ def _scored(f: pd.DataFrame, shape: ResidualShape | None) -> pd.DataFrame:
     h = f["horizon_s"].to_numpy()
     truth, mean, sd = (f[k].to_numpy() for k in ("truth_m", "mean_m", "sd_m"))
     f = f.assign(u=u)
+    paper_sd = f["sd_paper_m"].to_numpy(float) if "sd_paper_m" in f else np.full(len(f), np.nan)
+    # the paper model's forecast of the same θ: the same mean, its own Gaussian sd
+    scoreable = np.isfinite(paper_sd) & (paper_sd > 0)
+    f["crps_paper_m"] = np.where(
+        scoreable,
+        scoringrules.crps_normal(truth, mean, np.where(scoreable, paper_sd, 1.0)),
+        np.nan,
+    )
     if shape is None:
         f["pit"] = [NormalDist().cdf(x) for x in u]
         f["crps_m"] = scoringrules.crps_normal(truth, mean, sd)
@@ -211,6 +235,11 @@ def scores(f: pd.DataFrame) -> dict[str, Any]:
     out["pit_ratio_min"] = float(hist.min() / (len(f) / PIT_BINS))
     out["pit_ratio_max"] = float(hist.max() / (len(f) / PIT_BINS))
     out["crps_m"] = float(np.mean(f["crps_m"].to_numpy(float)))
+    # the paper model's CRPS on the same forecasts (same plans, same mean), where logged
+    paper = f["crps_paper_m"].to_numpy(float) if "crps_paper_m" in f else np.array([np.nan])
+    out["crps_paper_same_forecasts_m"] = (
+        float(np.mean(paper)) if np.all(np.isfinite(paper)) and paper.size else None
+    )
     out["width_95_m"] = float(np.mean(f["hi_m"] - f["lo_m"]))
     return out
 
@@ -251,10 +280,12 @@ def format_report(r: dict[str, Any]) -> str:
             f"[{s[f'coverage_{lv}']['wilson_lo']:.3f}, {s[f'coverage_{lv}']['wilson_hi']:.3f}]"
             for lv in (50, 90, 95)
         )
+        p = s.get("crps_paper_same_forecasts_m")
+        paper = f" (paper model on the same forecasts {p:.2f} m)" if p is not None else ""
         return [
             f"{name:22s} n = {s['forecasts']}  {cov}",
             f"{'':22s} risk bound {s['coverage_risk_bound']['coverage']:.3f}, CRPS "
-            f"{s['crps_m']:.2f} m, 95 % width {s['width_95_m']:.1f} m, PIT bins "
+            f"{s['crps_m']:.2f} m{paper}, 95 % width {s['width_95_m']:.1f} m, PIT bins "
             f"{s['pit_ratio_min']:.2f}–{s['pit_ratio_max']:.2f}× uniform",
         ]
 
@@ -272,11 +303,22 @@ def format_report(r: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
-def fit_shape(fc: Forecasts, bins: int = 6) -> ResidualShape:
+def fit_shape(fc: Forecasts, bins: int = 6, decision_bins: int = 2) -> ResidualShape:
     """The residual shape of these forecasts (split conformal: fit it on runs whose seeds no
-    evaluation uses): quantiles of u = (θ − mean)/sd of every scored plan, in horizon bins."""
+    evaluation uses): quantiles of u = (θ − mean)/sd of every scored plan, in `bins` horizon
+    bins, and of the plans at the decision on their own, in `decision_bins` (none when
+    there are fewer than 20 per bin)."""
     f = fc.table
-    return ResidualShape.fit(f["u"].to_numpy(float), f["horizon_s"].to_numpy(float), bins)
+    shape = ResidualShape.fit(f["u"].to_numpy(float), f["horizon_s"].to_numpy(float), bins)
+    dec = f[f["at_decision"]]
+    if len(dec) < 20 * decision_bins:
+        return shape
+    return replace(
+        shape,
+        decision=ResidualShape.fit(
+            dec["u"].to_numpy(float), dec["horizon_s"].to_numpy(float), decision_bins
+        ),
+    )
 
 
 def shape_toml(shape: ResidualShape, network: str) -> str:
@@ -286,13 +328,17 @@ def shape_toml(shape: ResidualShape, network: str) -> str:
     def floats(xs: Iterable[float]) -> str:
         return "[" + ", ".join(f"{x:g}" for x in xs) + "]"
 
-    rows = ",\n    ".join(floats(row) for row in d["quantiles"])
-    return "\n".join(
-        [
-            f"[{network}.shape]",
+    def table(name: str, d: dict[str, Any]) -> list[str]:
+        rows = ",\n    ".join(floats(row) for row in d["quantiles"])
+        return [
+            f"[{name}]",
             f"samples = {d['samples']}",
             f"horizon_s = {floats(d['horizon_s'])}",
             f"levels = {floats(d['levels'])}",
             f"quantiles = [\n    {rows},\n]",
         ]
-    )
+
+    lines = table(f"{network}.shape", d)
+    if "decision" in d:
+        lines += table(f"{network}.shape.decision", d["decision"])
+    return "\n".join(lines)

@@ -13,7 +13,7 @@ the same formulas in CasADi.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -49,6 +49,12 @@ class Prediction:
             + self.spread.var_m2(T)
         )
         return mean, np.maximum(var, 0.0)
+
+    def paper_var_m2(self, horizon_s: np.ndarray | float) -> np.ndarray:
+        """Variance (m²) of the same θ_d under the paper's model: ψᵀΣψ + Var θ₀ (c = 1, no
+        process term), so that both models can be scored on the same forecasts."""
+        paper = replace(self, parameter_var_scale=1.0, spread=ProcessSpread(), shape=None)
+        return paper.mean_var(horizon_s)[1]
 
     @cached_property
     def _psi_now(self) -> np.ndarray:

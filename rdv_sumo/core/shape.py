@@ -11,6 +11,13 @@ conformal calibration; `rdv_sumo.batch.calibrate`).  The predictive CDF is F(θ)
 
 and the two-sided bound at z is [mean + sd·u_{Φ(−z)}(T), mean + sd·u_{Φ(z)}(T)].  Without a
 shape the Gaussian ∓z·sd is kept.  The planner writes the same interpolation in CasADi.
+
+The plan a mission decides on is not a plan like the others: the decision comes when the
+rendezvous is near (t₁ ≤ ε), and on city traffic that moment is chosen by the traffic itself
+(the car has just cleared a light, say).  Its residuals have a law of their own, which no
+horizon bin of every plan's describes (on the grid their median is 1.4 sd above that of the
+other plans at the same horizons).  A shape may therefore carry `decision`: quantiles fitted
+on the plans that decided only, the law the risk check's bound at the decision is read from.
 """
 
 from __future__ import annotations
@@ -43,6 +50,7 @@ class ResidualShape:
     levels: tuple[float, ...]
     quantiles: tuple[tuple[float, ...], ...]
     samples: int = 0
+    decision: ResidualShape | None = None  # of the plans at the decision only (None: these)
 
     def __post_init__(self) -> None:
         h, lv, q = np.asarray(self.horizon_s), np.asarray(self.levels), self.quantiles
@@ -56,6 +64,13 @@ class ResidualShape:
             raise ValueError("shape quantiles must not decrease with the level")
         if not np.all(np.isfinite(np.asarray(q, dtype=float))):
             raise ValueError("shape quantiles must be finite")
+        if self.decision is not None and self.decision.decision is not None:
+            raise ValueError("a decision shape has no decision shape of its own")
+
+    @property
+    def for_decision(self) -> ResidualShape:
+        """The shape the bound at the decision is read from: `decision`, else this one."""
+        return self.decision if self.decision is not None else self
 
     @classmethod
     def fit(
@@ -138,12 +153,15 @@ class ResidualShape:
         return self.quantile_ca(p if sign > 0 else 1.0 - p, horizon)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        d: dict[str, Any] = {
             "horizon_s": [round(x, 3) for x in self.horizon_s],
             "levels": list(self.levels),
             "quantiles": [[round(x, 4) for x in row] for row in self.quantiles],
             "samples": self.samples,
         }
+        if self.decision is not None:
+            d["decision"] = self.decision.to_dict()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ResidualShape:
@@ -152,4 +170,5 @@ class ResidualShape:
             tuple(float(x) for x in d["levels"]),
             tuple(tuple(float(x) for x in row) for row in d["quantiles"]),
             int(d.get("samples", 0)),
+            cls.from_dict(d["decision"]) if d.get("decision") is not None else None,
         )

@@ -15,7 +15,7 @@ The mission sees the car only through the `World` protocol and never asks which 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -170,6 +170,7 @@ class Mission:
         self._log: list[StepRecord] = []
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # UAS and car x/y at step start
         self._last_step_plan: Plan | None = None
+        self._paper_var_m2 = math.nan  # the paper model's variance of this step's plan (m²)
 
     # -- measurements -----------------------------------------------------------------------
     @property
@@ -323,6 +324,7 @@ class Mission:
         t = self._k * ts
         car_prev = np.asarray(obs.car_xy_m, dtype=float)
         plan, rho = None, math.nan
+        self._paper_var_m2 = math.nan  # set by a deciding step's plan
         if st.phase == "deciding":
             plan, rho = self._deciding(obs, t, st)
         elif st.phase == "pursuing":
@@ -405,9 +407,11 @@ class Mission:
         st.last_plan, st.flown_since_plan = plan, 0.0
         self._aim_theta_m = plan.rendezvous_theta_m
         cfg = self.planner.config
+        prediction = self.planner.prediction(inputs)
+        self._paper_var_m2 = float(prediction.paper_var_m2(plan.rendezvous_time_s)[0])
         ctx = RiskInputs(
             plan,
-            self.planner.prediction(inputs),
+            prediction,
             self.world.path,
             self.uas_config,
             cfg.horizon_s,
@@ -427,6 +431,11 @@ class Mission:
             trigger = "look_ahead"  # the baselines decide at t₁ ≤ ε only
         st.worst_margin_J = margin
         if trigger is not None:
+            shape = self.planner.shape
+            if shape is not None and shape.decision is not None:
+                # the bound at the decision is read from the decision plans' own residuals
+                ctx = replace(ctx, prediction=replace(ctx.prediction, shape=shape.decision))
+                assessed = assess(ctx, self.risk)
             decision = decide(
                 ctx, self.risk, energy_avail, rule=cfg.variant.decision_rule, assessed=assessed
             )
@@ -598,12 +607,13 @@ class Mission:
         energy_J: float,
     ) -> StepRecord:
         nan = math.nan
-        # the bound the risk check used at the planned rendezvous (mean ∓ z·sd, or shaped)
-        lo, hi = (
-            confidence_bound_m(plan, self.risk.confidence_z, self.planner.shape)
-            if plan
-            else (nan, nan)
-        )
+        # the bound the risk check used at the planned rendezvous (mean ∓ z·sd, or shaped;
+        # at the decision, with the decision plans' shape)
+        shape = self.planner.shape
+        st = self._st
+        if shape is not None and st is not None and st.decision_time == t and plan is not None:
+            shape = shape.for_decision
+        lo, hi = confidence_bound_m(plan, self.risk.confidence_z, shape) if plan else (nan, nan)
         if plan is not None:
             ts, es = plan.durations_s, plan.energies_J
             legs = dict(
@@ -643,6 +653,7 @@ class Mission:
             pred_theta_var_m2=plan.rendezvous_var_m2 if plan else nan,
             pred_theta_lo_m=lo,
             pred_theta_hi_m=hi,
+            pred_theta_var_paper_m2=self._paper_var_m2 if plan is not None else nan,
             rho_J=rho,
             plan_ok=bool(plan.ok) if plan else False,
             solver_status=plan.status if plan else "",

@@ -82,6 +82,9 @@ class StepRecord:
     pred_theta_var_m2: float
     pred_theta_lo_m: float  # the risk check's bound at the planned rendezvous (m)
     pred_theta_hi_m: float
+    # the paper model's variance of the same forecast (c = 1, no process term; m²), so that
+    # both models are scored on the same plans
+    pred_theta_var_paper_m2: float
     rho_J: float
     plan_ok: bool
     solver_status: str
