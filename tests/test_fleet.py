@@ -10,6 +10,7 @@ import re
 import pandas as pd
 import pytest
 
+from rdv_sumo.batch.sweep import SweepError, load_sweep
 from rdv_sumo.cli.main import main
 from rdv_sumo.errors import UserError
 from rdv_sumo.fleet.config import load_fleet_scenario, parse_fleet_scenario
@@ -86,17 +87,46 @@ def test_tracks_hold_every_drone_at_every_step_and_all_land(fleet_run):
 
 
 @pytest.mark.sumo
-def test_same_seed_gives_the_same_files(fleet_run, tmp_path):
+def test_a_batch_of_fleets_gives_the_same_files_as_the_fleet_command(fleet_run, tmp_path):
+    """`rdv-sumo batch` sweeps fleet scenarios, one fleet run per task in a worker process:
+    the same seed gives the same files as `rdv-sumo fleet` (in and across processes), the
+    row holds the fleet's summary, and the report sums the runs."""
     path, out = fleet_run
-    again = tmp_path / "again"
-    assert main(["fleet", str(path), "--seed", "3", "--out", str(again), "--no-figures"]) == 0
+    sweep = tmp_path / "fleets.toml"
+    sweep.write_text(f'name = "fleets"\nbase = "{path}"\n[grid]\nseed = [3]\n')
+    batch = tmp_path / "batch"
+    args = ["batch", str(sweep), "--out", str(batch), "--workers", "1", "--keep-logs"]
+    assert main([*args, "--no-progress"]) == 0
+    again = batch / "runs" / "berlin_fleet-3"
     assert (again / "summary.json").read_bytes() == (out / "summary.json").read_bytes()
-    pd.testing.assert_frame_equal(
-        pd.read_parquet(again / "orders.parquet"), pd.read_parquet(out / "orders.parquet")
-    )
-    pd.testing.assert_frame_equal(
-        pd.read_parquet(again / "tracks.parquet"), pd.read_parquet(out / "tracks.parquet")
-    )
+    for name in ("orders.parquet", "tracks.parquet"):
+        pd.testing.assert_frame_equal(pd.read_parquet(again / name), pd.read_parquet(out / name))
+    rows = pd.read_parquet(batch / "rows")
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(rows) == 1 and rows["outcome"][0] == "done"
+    for key in ("orders", "delivered", "battery_failures", "concurrent_missions_max"):
+        assert rows[key][0] == summary[key], key
+    assert json.loads(rows["extra_json"][0])["world"] == summary["world"]
+    assert main(["report", str(batch), "--no-figures"]) == 0
+    report = (batch / "report" / "report.txt").read_text()
+    assert "1 of 1 fleet runs" in report and "battery failures" in report
+    groups = pd.read_csv(batch / "report" / "groups.csv")
+    assert groups["delivered"][0] == summary["delivered"]
+    assert groups["deliveries_per_hour"][0] == pytest.approx(summary["deliveries_per_hour"])
+
+
+def test_a_sweep_runs_fleets_or_missions_not_both(tmp_path):
+    fleet = resolve_scenario_path("berlin_fleet")
+    plain = resolve_scenario_path("berlin_adlershof")
+    sweep = tmp_path / "mixed.toml"
+    sweep.write_text(f'base = ["{fleet}", "{plain}"]\n')
+    with pytest.raises(SweepError, match="fleets or missions, not both"):
+        load_sweep(sweep)
+    sweep.write_text(f'base = "{fleet}"\n[grid]\n"fleet.order_rate_per_h" = [60.0, 120.0]\n')
+    fleets = load_sweep(sweep)
+    assert fleets.is_fleet and len(fleets.tasks) == 2
+    assert ("deliveries_per_hour", "float64") in fleets.columns()
+    assert ("rho_at_decision_J", "float64") not in fleets.columns()
 
 
 @pytest.mark.sumo

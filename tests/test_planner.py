@@ -467,3 +467,29 @@ def test_the_risk_aware_plan_arrives_before_the_fast_end_and_waits():
     ahead = planner.problem.rows["ahead"]
     assert np.all(np.isinf(planner.bounds(True)[3][ahead]))
     assert np.all(planner.bounds(False)[3][ahead] == 0.0)
+
+
+def test_a_forked_planner_plans_for_its_own_sites_on_buffers_of_its_own():
+    """A fleet's drones share one built planner per route: a fork flies to its own depot,
+    and a solve of one planner (committed bounds, say) never leaks into another's."""
+    from rdv_sumo.core.uas import UASConfig
+
+    depot = (300.0, 50.0)
+    other = dataclasses.replace(UASConfig(), start_m=depot, landing_m=depot, abort_m=depot)
+    base = make_planner()
+    fork, fresh = base.fork(other), make_planner(uas=other)
+    blr, _ = warm_regression()
+    here = first_inputs(blr)
+    there = dataclasses.replace(here, uas_xy_m=depot)
+    for committed in (False, True, False):
+        b = base.solve(here, committed=committed)
+        f = fork.solve(there)
+        r = fresh.solve(there)
+        assert b.ok and f.ok and r.ok
+        np.testing.assert_allclose(b.waypoints_m[2], UASConfig().landing_m, atol=1e-6)
+        np.testing.assert_allclose(f.waypoints_m[2], depot, atol=1e-6)
+        np.testing.assert_allclose(f.waypoints_m[3], depot, atol=1e-6)
+        np.testing.assert_allclose(f.waypoints_m, r.waypoints_m, atol=1e-6)
+        np.testing.assert_allclose(f.durations_s, r.durations_s, atol=1e-6)
+    with pytest.raises(ValueError, match="one type"):
+        base.fork(dataclasses.replace(other, max_speed_mps=10.0))

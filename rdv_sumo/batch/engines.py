@@ -49,7 +49,9 @@ _MISSION_LOCK = threading.Lock()  # libsumo holds one simulation per process
 
 
 def run_mission(task: Task) -> dict[str, Any]:
-    """Fly the task's mission; its summary."""
+    """Fly the task's mission (or run its fleet); its summary."""
+    if task.is_fleet:
+        return run_fleet_task(task)
     from rdv_sumo.mission.build import run_scenario
 
     scenario = parse_scenario(copy.deepcopy(task.scenario), task.source)
@@ -80,6 +82,20 @@ def run_task(task: Task, runner: Callable[[Task], dict[str, Any]] = run_mission)
     if summary.get("outcome") == "error":
         error = str(summary.get("reason") or "error")
     return make_row(task, summary, error, None, time.perf_counter() - start)
+
+
+def run_fleet_task(task: Task) -> dict[str, Any]:
+    """Run the task's fleet; its summary, with outcome "done" (the run folder, without
+    figures, when the task has one: orders.parquet, tracks.parquet, summary.json)."""
+    from rdv_sumo.fleet.config import parse_fleet_scenario
+    from rdv_sumo.fleet.records import write_fleet_run
+    from rdv_sumo.fleet.run import run_fleet
+
+    fs = parse_fleet_scenario(copy.deepcopy(task.scenario), task.source)
+    result = run_fleet(fs, task.seed)
+    if task.run_dir is not None:  # before the row: a row on disk always has its folder
+        write_fleet_run(Path(task.run_dir), result.orders, result.tracks, result.summary)
+    return {"outcome": "done", **result.summary.to_dict()}
 
 
 # ----------------------------------------------------------------------------------------------

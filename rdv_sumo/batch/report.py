@@ -663,6 +663,8 @@ def build_report(
             f"{', '.join(c for c in rows.columns)}"
         )
     labels = {k: _labels(rows, k) for k in {*keys, *rows.columns} if k in rows}
+    if "deliveries_per_hour" in rows:  # a sweep of fleet runs
+        return _fleet_report(out, rows, keys, labels, meta, report_dir)
 
     if reference == "default":
         key, value = DEFAULT_REFERENCE
@@ -736,3 +738,100 @@ def build_report(
             write_figure(rdir / name, fig)
             files.append(rdir / name)
     return Report(text, groups, comparison, files)
+
+
+def fleet_group_table(
+    rows: pd.DataFrame, keys: Sequence[str], meta: dict[str, Any] | None
+) -> pd.DataFrame:
+    """Per group of fleet runs: runs, errors, orders and what became of them (sums), the
+    deliveries per hour (mean and its 95 % t interval over the runs), the energy per delivery
+    (mean, J), the most missions at once and the battery failures (sum)."""
+    from scipy import stats  # the t quantile
+
+    out = []
+    for values, sub in split_groups(rows, keys, meta).frames:
+        ran = sub[sub["outcome"] == "done"]
+        rate = ran["deliveries_per_hour"].to_numpy(float)
+        n = rate.size
+        half = (
+            float(stats.t.ppf(0.975, n - 1) * rate.std(ddof=1) / np.sqrt(n)) if n > 1 else math.nan
+        )
+        row = dict(zip(keys, values, strict=True))
+        row.update(
+            runs=n,
+            errors=int(len(sub) - n),
+            **{
+                k: int(ran[k].sum())
+                for k in ("orders", "delivered", "aborted", "missed", "failed", "open")
+            },
+            deliveries_per_hour=float(rate.mean()) if n else math.nan,
+            deliveries_per_hour_lo=float(rate.mean() - half) if n > 1 else math.nan,
+            deliveries_per_hour_hi=float(rate.mean() + half) if n > 1 else math.nan,
+            energy_per_delivery_J=float(ran["energy_per_delivery_J"].mean()) if n else math.nan,
+            concurrent_missions_max=int(ran["concurrent_missions_max"].max()) if n else 0,
+            battery_failures=int(ran["battery_failures"].sum()),
+        )
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def _fleet_report(
+    out: Path,
+    rows: pd.DataFrame,
+    keys: list[str],
+    labels: dict[str, dict[Any, str]],
+    meta: dict[str, Any] | None,
+    report_dir: str | Path | None,
+) -> Report:
+    """The report of a sweep of fleet runs: one line per group (`fleet_group_table`)."""
+    table = fleet_group_table(rows, keys, meta)
+    total = len(meta["tasks"]) if meta else len(rows)
+    title = meta["name"] if meta else out.name
+    header = [
+        *keys,
+        "runs",
+        "orders",
+        "delivered",
+        "aborted",
+        "missed",
+        "failed",
+        "open",
+        "deliveries/h [95 %]",
+        "J/delivery",
+        "at once",
+        "battery failures",
+    ]
+    lines = []
+    for r in table.to_dict("records"):  # (iterrows would make every count a float)
+        rate = _num(r["deliveries_per_hour"])
+        if np.isfinite(r["deliveries_per_hour_lo"]):
+            rate += f" [{_num(r['deliveries_per_hour_lo'])}, {_num(r['deliveries_per_hour_hi'])}]"
+        lines.append(
+            [labels[k].get(_normalise(r[k]), _fmt_value(r[k])) for k in keys]
+            + [str(r["runs"]) + (f" ({r['errors']} errors)" if r["errors"] else "")]
+            + [str(r[k]) for k in ("orders", "delivered", "aborted", "missed", "failed", "open")]
+            + [
+                rate,
+                _num(r["energy_per_delivery_J"]),
+                str(r["concurrent_missions_max"]),
+                str(r["battery_failures"]),
+            ]
+        )
+    text = (
+        "\n\n".join(
+            [
+                f"{title}: {len(rows)} of {total} fleet runs in {out}",
+                "orders: sums over the runs; deliveries per hour: mean over the runs [95 % t "
+                "interval]; J/delivery: mean; at once: the most missions flown at once in any run",
+                _render(header, lines, set(range(len(keys), len(header)))),
+            ]
+        )
+        + "\n"
+    )
+    rdir = Path(report_dir) if report_dir else out / "report"
+    rdir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(rdir / "report.txt") as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    with atomic_path(rdir / "groups.csv") as tmp:
+        table.to_csv(tmp, index=False)
+    return Report(text, table, None, [rdir / "report.txt", rdir / "groups.csv"])

@@ -96,14 +96,15 @@ def make_row(
 
     row: dict[str, Any] = {"task_id": task.task_id, **task.params}  # typed by write_row
     extra: dict[str, Any] = {}
-    for name, kind in SUMMARY_COLUMNS:
+    columns = task.summary_columns  # a mission's or a fleet's
+    for name, kind in columns:
         value = summary.get(name)
         try:
             row[name] = _coerce(value, kind)
         except ValueError:
             row[name] = None
             extra[name] = value
-    known = {c for c, _ in SUMMARY_COLUMNS} | set(task.params)
+    known = {c for c, _ in columns} | set(task.params)
     extra.update({k: v for k, v in summary.items() if k not in known})
     row["extra_json"] = canonical_json(jsonable(extra)) if extra else None
     row["error"] = error
@@ -115,7 +116,10 @@ def make_row(
 def error_row(
     task: Task, error: str, tb: str | None = None, wall_time_s: float | None = None
 ) -> dict[str, Any]:
-    """The row of a mission that did not produce a summary."""
+    """The row of a mission (or fleet) that did not produce a summary."""
+    if task.is_fleet:
+        summary = {"outcome": "error", "reason": error, "scenario": task.scenario.get("name")}
+        return make_row(task, summary, error, tb, wall_time_s)
     planner = task.scenario.get("planner")
     summary = {
         "outcome": "error",

@@ -32,6 +32,10 @@ A sweep file (TOML) names the base scenario(s) and the parameters to vary::
 - A mission is the base file with ``[fixed]`` and then the point's keys applied.  Every mission
   is validated like a scenario file before anything runs, so a misspelt key or a bad value
   stops the batch at once, naming the point.
+- A sweep of fleet scenarios (bases with a ``[fleet]`` table) runs one fleet per task, and its
+  rows hold the fleet's summary (``rdv_sumo.fleet.records``) instead of a mission's; fleet
+  keys are swept like any other (``"fleet.order_rate_per_h" = [60.0, 120.0]``).  A sweep runs
+  missions or fleets, not both.
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rdv_sumo.fleet.config import parse_fleet_scenario
+from rdv_sumo.fleet.records import fleet_summary_columns
 from rdv_sumo.mission.records import summary_columns
 from rdv_sumo.mission.scenario import (
     ScenarioError,
@@ -55,6 +61,7 @@ from rdv_sumo.outputs import canonical_json
 
 __all__ = [
     "SPECIAL_KEYS",
+    "FLEET_SUMMARY_COLUMNS",
     "SUMMARY_COLUMNS",
     "TAIL_COLUMNS",
     "Sweep",
@@ -72,6 +79,7 @@ _SWEEP_KEYS = {"name", "description", "base", "fixed", "grid", "cases"}
 # schema, rdv_sumo.mission.records; Sweep.columns() and the check that no swept key names a
 # result column need them here.
 SUMMARY_COLUMNS: tuple[tuple[str, str], ...] = summary_columns()
+FLEET_SUMMARY_COLUMNS: tuple[tuple[str, str], ...] = fleet_summary_columns()
 TAIL_COLUMNS: tuple[tuple[str, str], ...] = (
     ("extra_json", "string"),
     ("error", "string"),
@@ -104,6 +112,16 @@ class Task:
     run_dir: str | None = None
 
     @property
+    def is_fleet(self) -> bool:
+        """A fleet run (the scenario has a [fleet] table), not one mission."""
+        return isinstance(self.scenario.get("fleet"), dict)
+
+    @property
+    def summary_columns(self) -> tuple[tuple[str, str], ...]:
+        """The summary columns of this task's row: a fleet's or a mission's."""
+        return FLEET_SUMMARY_COLUMNS if self.is_fleet else SUMMARY_COLUMNS
+
+    @property
     def run_label(self) -> str:
         """The run folder's name: the scenario, what else the sweep varies (a short hash of
         it), and the seed, as `<label>-<seed>`, so folders of one setting share a label."""
@@ -126,12 +144,18 @@ class Sweep:
 
     def columns(self) -> list[tuple[str, str]]:
         """Every row's columns with their types, in order."""
+        summary = self.tasks[0].summary_columns if self.tasks else SUMMARY_COLUMNS
         return (
             [("task_id", "string")]
             + list(self.parameters.items())
-            + list(SUMMARY_COLUMNS)
+            + list(summary)
             + list(TAIL_COLUMNS)
         )
+
+    @property
+    def is_fleet(self) -> bool:
+        """Its tasks are fleet runs (a sweep is all fleets or all missions)."""
+        return bool(self.tasks) and self.tasks[0].is_fleet
 
 
 def task_id_for(scenario: dict[str, Any], seed: int) -> str:
@@ -335,6 +359,7 @@ def parse_sweep(
     tasks: list[Task] = []
     seen: dict[str, dict[str, Any]] = {}
     validated: set[str] = set()
+    kinds: dict[str, str] = {}  # "fleet" | "mission" -> the first base of that kind
     for point in points:
         base = point.get("base", top_base)
         if base is None:
@@ -365,9 +390,18 @@ def parse_sweep(
         except ScenarioError as err:
             raise SweepError(f"{where}: point {_describe_point(point)}: {err}") from None
         table_id = task_id_for(scenario, 0)
+        kind = "fleet" if isinstance(scenario.get("fleet"), dict) else "mission"
+        kinds.setdefault(kind, base)
+        if len(kinds) > 1:
+            raise SweepError(
+                f"{where}: base {kinds['fleet']!r} is a fleet scenario and "
+                f"{kinds['mission']!r} is not; a sweep runs fleets or missions, "
+                "not both: split it in two"
+            )
         if validate and table_id not in validated:
             try:
-                parse_scenario(copy.deepcopy(scenario), binfo["path"])
+                parse = parse_fleet_scenario if kind == "fleet" else parse_scenario
+                parse(copy.deepcopy(scenario), binfo["path"])
             except ScenarioError as err:
                 raise SweepError(
                     f"{where}: point {_describe_point(point)} is not a valid scenario: {err}"
@@ -387,9 +421,9 @@ def parse_sweep(
     parameters = {"base": "string", "seed": "int64"}
     for key in param_keys:
         parameters[key] = _column_type(t.params[key] for t in tasks)
+    result = FLEET_SUMMARY_COLUMNS if "fleet" in kinds else SUMMARY_COLUMNS
     clash = sorted(
-        set(parameters)
-        & ({c for c, _ in SUMMARY_COLUMNS} | {c for c, _ in TAIL_COLUMNS} | {"task_id"})
+        set(parameters) & ({c for c, _ in result} | {c for c, _ in TAIL_COLUMNS} | {"task_id"})
     )
     if clash:
         raise SweepError(f"{where}: '{clash[0]}' cannot be swept: it names a result column")

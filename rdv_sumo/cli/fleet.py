@@ -4,12 +4,11 @@ and orders; writes orders.parquet, tracks.parquet, summary.json, map.png and tim
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 import pandas as pd
 
-from rdv_sumo.outputs import write_figure, write_summary, write_table
+from rdv_sumo.outputs import write_figure
 
 
 def human_fleet_summary(s: dict) -> str:
@@ -26,23 +25,25 @@ def human_fleet_summary(s: dict) -> str:
     )
 
 
-def write_fleet_run(out: Path, result: object, figures: bool = True) -> list[str]:
-    """The run folder: the tables first, the summary last (atomically, each)."""
-    orders = pd.DataFrame([dataclasses.asdict(r) for r in result.orders])
-    tracks = pd.DataFrame([dataclasses.asdict(r) for r in result.tracks])
-    write_table(out / "orders.parquet", orders)
-    write_table(out / "tracks.parquet", tracks)
-    written = ["orders.parquet", "tracks.parquet"]
-    for name in ("map.png", "timeline.png"):
-        (out / name).unlink(missing_ok=True)
-    if figures and len(tracks):
+def write_fleet_folder(out: Path, result: object, figures: bool = True) -> list[str]:
+    """The run folder (`rdv_sumo.fleet.records.write_fleet_run`), with the map and the
+    timeline unless `figures` is off."""
+    from rdv_sumo.fleet.records import write_fleet_run
+
+    def draw(folder: Path, orders: pd.DataFrame, tracks: pd.DataFrame) -> list[str]:
+        for name in ("map.png", "timeline.png"):
+            (folder / name).unlink(missing_ok=True)
+        if not figures or not len(tracks):
+            return []
         from rdv_sumo.viz.fleet import fleet_map, fleet_timeline
 
-        write_figure(out / "map.png", fleet_map(orders, tracks, result.depots, result.network_file))
-        write_figure(out / "timeline.png", fleet_timeline(orders, tracks))
-        written += ["map.png", "timeline.png"]
-    write_summary(out / "summary.json", result.summary.to_dict())
-    return ["summary.json", *written]
+        write_figure(
+            folder / "map.png", fleet_map(orders, tracks, result.depots, result.network_file)
+        )
+        write_figure(folder / "timeline.png", fleet_timeline(orders, tracks))
+        return ["map.png", "timeline.png"]
+
+    return write_fleet_run(out, result.orders, result.tracks, result.summary, draw)
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:
@@ -54,7 +55,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     seed = fs.scenario.seed if args.seed is None else args.seed
     out = Path(args.out) if args.out else Path("runs") / f"{fs.name}-seed{seed}"
     result = run_fleet(fs, seed, gui=args.gui)
-    written = write_fleet_run(out, result, figures=not args.no_figures)
+    written = write_fleet_folder(out, result, figures=not args.no_figures)
     print(human_fleet_summary(result.summary.to_dict()))
     print(f"results    {out}/: {', '.join(written)}")
     return 0

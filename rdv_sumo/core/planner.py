@@ -9,9 +9,10 @@ same point, Ipopt from a heuristic guess; every solution is checked against ever
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, Protocol
 
 import casadi as ca
@@ -534,6 +535,27 @@ class RendezvousPlanner:
         self._warm_committed = committed
         self._warm_time_s = inputs.car_time_s
         self._warm_source = source
+
+    def fork(self, uas: UASConfig) -> RendezvousPlanner:
+        """This planner for another drone of the same type (another start, landing and abort
+        site) on the same route: the built problem and solvers are shared; the parameters
+        that hold the sites, the buffers the solvers run on and the warm start are its own."""
+        sites = ("start_m", "landing_m", "abort_m")
+        if replace(uas, **dict.fromkeys(sites, (0.0, 0.0))) != replace(
+            self.uas, **dict.fromkeys(sites, (0.0, 0.0))
+        ):
+            raise ValueError("a planner is shared only by drones of one type (the same [uas])")
+        fork = copy.copy(self)
+        fork.uas = uas
+        fork._p_template = self._p_template.copy()
+        fork._p_template[self._p_slices["s_land"]] = uas.landing_m
+        fork._p_template[self._p_slices["s_abort"]] = uas.abort_m
+        # Buffers of its own: a buffer's bounds are tracked per planner (`_buffer_bounds`).
+        fork._sqp_buffer = _Buffered(self._sqp_buffer.function)
+        fork._evaluate = _Buffered(self._evaluate.function)
+        fork._buffer_bounds = None
+        fork.reset()
+        return fork
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from the heuristic guess)."""

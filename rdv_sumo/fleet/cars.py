@@ -5,8 +5,6 @@ own warm copy."""
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -44,16 +42,9 @@ class CarView:
 
 def fork_planner(base: RendezvousPlanner, uas: UASConfig) -> RendezvousPlanner:
     """A planner for another drone of the same type on the same route: the built CasADi
-    problem and solvers are shared, the warm start is its own (the depot positions are
-    parameters of the problem)."""
-    if dataclasses.replace(uas, start_m=(0, 0), landing_m=(0, 0), abort_m=(0, 0)) != (
-        dataclasses.replace(base.uas, start_m=(0, 0), landing_m=(0, 0), abort_m=(0, 0))
-    ):
-        raise ValueError("a planner is shared only by drones of one type (the same [uas])")
-    fork = copy.copy(base)
-    fork.uas = uas
-    fork.reset()
-    return fork
+    problem and solvers are shared; its sites, buffers and warm start are its own
+    (`RendezvousPlanner.fork`)."""
+    return base.fork(uas)
 
 
 class CarModel:

@@ -5,8 +5,13 @@ orders.parquet, `TrackRecord` one row of tracks.parquet (every drone at every st
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
+
+from rdv_sumo.mission.records import record_columns
+from rdv_sumo.outputs import write_summary, write_table
 
 OrderOutcome = Literal["delivered", "aborted", "missed", "failed", "open"]
 
@@ -90,3 +95,37 @@ class FleetSummary:
         for volatile in ("wall_time_s", "planner_build_s_median"):
             out.pop(volatile)
         return out
+
+
+def fleet_summary_columns() -> tuple[tuple[str, str], ...]:
+    """A fleet batch row's summary columns with their types (`rdv_sumo.batch`): the fleet
+    summary's scalar fields (the seed is a parameter column; the world report goes to
+    extra_json).  `outcome` is "done" for a fleet that ran, "error" for one that could not."""
+    # the seed is a parameter column, the world report a table (extra_json), the rest timing
+    skip = ("seed", "world", "wall_time_s", "planner_build_s_median")
+    return (("outcome", "string"), *record_columns(FleetSummary, skip=skip))
+
+
+def write_fleet_run(
+    out: Path,
+    orders: list[OrderRecord],
+    tracks: list[TrackRecord],
+    summary: FleetSummary,
+    draw: Callable[[Path, Any, Any], list[str]] | None = None,
+) -> list[str]:
+    """A fleet's run folder: orders.parquet and tracks.parquet, then what `draw(out, orders,
+    tracks)` writes (the figures; it returns their names), summary.json last, each atomically:
+    a folder with a summary.json is complete.  The names written, summary first."""
+    import pandas as pd
+
+    order_table = pd.DataFrame([dataclasses.asdict(r) for r in orders])
+    track_table = pd.DataFrame([dataclasses.asdict(r) for r in tracks])
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").unlink(missing_ok=True)  # the folder is incomplete until the end
+    write_table(out / "orders.parquet", order_table)
+    write_table(out / "tracks.parquet", track_table)
+    written = ["orders.parquet", "tracks.parquet"]
+    if draw is not None:
+        written += draw(out, order_table, track_table)
+    write_summary(out / "summary.json", summary.to_dict())
+    return ["summary.json", *written]

@@ -123,7 +123,9 @@ def _column_type(hint: Any) -> str | None:
     return _ARROW.get(args[0])
 
 
-def _columns(cls: type, skip: tuple[str, ...] = ()) -> list[tuple[str, str]]:
+def record_columns(cls: type, skip: tuple[str, ...] = ()) -> list[tuple[str, str]]:
+    """A record dataclass's scalar fields as (name, batch column type); lists and tables
+    are left out (they go to a row's extra_json)."""
     hints = typing.get_type_hints(cls)
     cols = []
     for f in dataclasses.fields(cls):
@@ -136,9 +138,9 @@ def _columns(cls: type, skip: tuple[str, ...] = ()) -> list[tuple[str, str]]:
 def summary_columns() -> tuple[tuple[str, str], ...]:
     """A batch row's summary columns with their types: the mission's scalar fields (the seed is
     a parameter column), then every registered world's report fields, each once."""
-    cols = _columns(MissionSummary, skip=("seed",))
+    cols = record_columns(MissionSummary, skip=("seed",))
     for entry in WORLDS.values():
-        for col in _columns(entry.report_class()):
+        for col in record_columns(entry.report_class()):
             if col[0] not in {c for c, _ in cols}:
                 cols.append(col)
     return tuple(cols)
