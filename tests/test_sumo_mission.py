@@ -88,7 +88,8 @@ def _check_bounds(log: pd.DataFrame, summary: dict) -> None:
     same forecast lies below the calibrated one (no process term)."""
     shape = ResidualShape.from_dict(summary["residual_shape"])
     assert shape.decision is not None  # Berlin's registry entry has one
-    rows = log[log["plan_ok"] & (log["phase"] == "deciding")]
+    decided = log["time_s"] == summary["decision_time_s"]  # that row is flown committed
+    rows = log[log["plan_ok"] & ((log["phase"] == "deciding") | decided)]
     horizon = rows["t1_s"] + rows["t2_s"]
     sd = np.sqrt(rows["pred_theta_var_m2"])
     at = (rows["time_s"] == summary["decision_time_s"]).to_numpy()
