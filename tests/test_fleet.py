@@ -84,6 +84,28 @@ def test_tracks_hold_every_drone_at_every_step_and_all_land(fleet_run):
     assert last["phase"].isin(["landed", "turnaround"]).all()  # nobody left in the air
     airborne = tracks[~tracks["phase"].isin(["landed", "turnaround"])].groupby("time_s").size()
     assert int(airborne.max()) == s["concurrent_missions_max"] >= 1
+    # every drone is back at its own depot (each drone's planner is a fork for its depot)
+    depots = {d["name"]: d["position_m"] for d in read_toml(fleet_run[0])["fleet"]["depots"]}
+    for _, row in last.iterrows():
+        depot = depots[row["drone"].rsplit("-", 1)[0]]
+        assert math.hypot(row["x_m"] - depot[0], row["y_m"] - depot[1]) < 1.5, row["drone"]
+
+
+@pytest.mark.sumo
+def test_every_fleet_mission_has_a_run_folder_that_calibrate_reads(fleet_run, capsys):
+    _, out = fleet_run
+    s = json.loads((out / "summary.json").read_text())
+    folders = sorted(p for p in (out / "missions").iterdir() if p.is_dir())
+    assert len(folders) == s["missions_flown"]
+    one = json.loads((folders[0] / "summary.json").read_text())
+    assert one["car"].startswith("ride_") and one["scenario"] == "berlin_fleet"
+    log = pd.read_parquet(folders[0] / "log.parquet")
+    assert {"pred_theta_lo_m", "pred_theta_var_paper_m2", "car_theta_true_m"} <= set(log)
+    capsys.readouterr()
+    assert main(["calibrate", str(out), "--no-figures", "--out", str(out.parent / "cal")]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert 1 <= report["runs"] <= len(folders)
+    assert report["all_plans"]["forecasts"] >= report["runs"]
 
 
 @pytest.mark.sumo

@@ -57,31 +57,23 @@ class Forecasts:
 
 
 def read_runs(folder: str | Path) -> Iterator[tuple[str, dict[str, Any], pd.DataFrame]]:
-    """(name, summary, log) of every run folder at or below `folder` (one level: a run folder,
-    a folder of run folders, or a batch DIR with runs/)."""
+    """(name, summary, log) of every mission's run folder at or below `folder`: a run folder,
+    a folder of run folders, a batch DIR with runs/ (`--keep-logs`), a fleet run's folder
+    (its missions/) or a batch DIR of fleet runs.  A mission of a fleet is named
+    <fleet folder>/<mission>."""
     root = Path(folder)
     if not root.is_dir():
         raise CalibrationError(
             f"{root} is not a folder; give a run folder, a folder of run "
-            "folders, or a batch DIR made with --keep-logs"
+            "folders, a fleet run's folder, or a batch DIR made with --keep-logs"
         )
-    candidates = (
-        [root]
-        if (root / "summary.json").is_file()
-        else sorted(
-            p
-            for p in [
-                *root.iterdir(),
-                *((root / "runs").iterdir() if (root / "runs").is_dir() else []),
-            ]
-            if p.is_dir()
-        )
+    found = sorted(
+        p.parent for p in root.rglob("log.parquet") if (p.parent / "summary.json").is_file()
     )
-    for run in candidates:
-        if not (run / "summary.json").is_file() or not (run / "log.parquet").is_file():
-            continue
+    for run in found:
+        name = run.name if run.parent.name != "missions" else f"{run.parent.parent.name}/{run.name}"
         summary = json.loads((run / "summary.json").read_text())
-        yield run.name, summary, pd.read_parquet(run / "log.parquet")
+        yield name, summary, pd.read_parquet(run / "log.parquet")
 
 
 def forecasts_of_run(name: str, summary: dict[str, Any], log: pd.DataFrame) -> pd.DataFrame:

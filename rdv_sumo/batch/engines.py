@@ -94,7 +94,13 @@ def run_fleet_task(task: Task) -> dict[str, Any]:
     fs = parse_fleet_scenario(copy.deepcopy(task.scenario), task.source)
     result = run_fleet(fs, task.seed)
     if task.run_dir is not None:  # before the row: a row on disk always has its folder
-        write_fleet_run(Path(task.run_dir), result.orders, result.tracks, result.summary)
+        write_fleet_run(
+            Path(task.run_dir),
+            result.orders,
+            result.tracks,
+            result.summary,
+            missions=result.missions,
+        )
     return {"outcome": "done", **result.summary.to_dict()}
 
 

@@ -43,7 +43,7 @@ def write_fleet_folder(out: Path, result: object, figures: bool = True) -> list[
         write_figure(folder / "timeline.png", fleet_timeline(orders, tracks))
         return ["map.png", "timeline.png"]
 
-    return write_fleet_run(out, result.orders, result.tracks, result.summary, draw)
+    return write_fleet_run(out, result.orders, result.tracks, result.summary, draw, result.missions)
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from rdv_sumo.mission.records import record_columns
-from rdv_sumo.outputs import write_summary, write_table
+from rdv_sumo.outputs import write_run, write_summary, write_table
 
 OrderOutcome = Literal["delivered", "aborted", "missed", "failed", "open"]
 
@@ -97,6 +97,17 @@ class FleetSummary:
         return out
 
 
+@dataclass(frozen=True)
+class MissionLog:
+    """One mission of a fleet run as it ended: `label` (order, drone, attempt), its
+    summary.json entries (the mission's, with the fleet's scenario and seed, the order, the
+    drone and the car) and its log rows (`rdv_sumo.mission.records`)."""
+
+    label: str
+    summary: dict[str, Any]
+    log: list[Any]
+
+
 def fleet_summary_columns() -> tuple[tuple[str, str], ...]:
     """A fleet batch row's summary columns with their types (`rdv_sumo.batch`): the fleet
     summary's scalar fields (the seed is a parameter column; the world report goes to
@@ -112,10 +123,15 @@ def write_fleet_run(
     tracks: list[TrackRecord],
     summary: FleetSummary,
     draw: Callable[[Path, Any, Any], list[str]] | None = None,
+    missions: list[MissionLog] | None = None,
 ) -> list[str]:
-    """A fleet's run folder: orders.parquet and tracks.parquet, then what `draw(out, orders,
-    tracks)` writes (the figures; it returns their names), summary.json last, each atomically:
-    a folder with a summary.json is complete.  The names written, summary first."""
+    """A fleet's run folder: orders.parquet and tracks.parquet, each mission's folder
+    missions/<label>/ (summary.json, log.parquet: a run folder like `rdv-sumo run`'s), then
+    what `draw(out, orders, tracks)` writes (the figures; it returns their names), summary.json
+    last, each atomically: a folder with a summary.json is complete.  The names written,
+    summary first."""
+    import shutil
+
     import pandas as pd
 
     order_table = pd.DataFrame([dataclasses.asdict(r) for r in orders])
@@ -125,6 +141,11 @@ def write_fleet_run(
     write_table(out / "orders.parquet", order_table)
     write_table(out / "tracks.parquet", track_table)
     written = ["orders.parquet", "tracks.parquet"]
+    shutil.rmtree(out / "missions", ignore_errors=True)  # none of an earlier run may stay
+    if missions:
+        for m in missions:
+            write_run(out / "missions" / m.label, m.summary, m.log)
+        written.append("missions/")
     if draw is not None:
         written += draw(out, order_table, track_table)
     write_summary(out / "summary.json", summary.to_dict())

@@ -31,7 +31,7 @@ from rdv_sumo.fleet.config import FleetScenario
 from rdv_sumo.fleet.dispatch import REPLAN_CAR_S, candidates, choose, eligible
 from rdv_sumo.fleet.drones import Drone, make_drones
 from rdv_sumo.fleet.orders import Order, order_schedule, poisson_bound
-from rdv_sumo.fleet.records import FleetSummary, OrderRecord, TrackRecord
+from rdv_sumo.fleet.records import FleetSummary, MissionLog, OrderRecord, TrackRecord
 from rdv_sumo.mission.loop import Mission
 from rdv_sumo.mission.profiles import spread_for_mission
 from rdv_sumo.worlds.base import WorldError
@@ -62,6 +62,7 @@ class FleetResult:
     timings: list[StepTiming] = field(default_factory=list)
     depots: dict[str, tuple[float, float]] = field(default_factory=dict)
     network_file: str = ""
+    missions: list[MissionLog] = field(default_factory=list)  # every mission flown, as it ended
 
 
 class FleetRun:
@@ -105,6 +106,7 @@ class FleetRun:
         self.timings: list[StepTiming] = []
         self.concurrent_max = 0
         self.missions_flown = 0
+        self.mission_logs: list[MissionLog] = []
         self.battery_failures = 0
         self.t = 0.0
 
@@ -263,6 +265,7 @@ class FleetRun:
         if choice is None:
             return False
         o.energy_J += d.mission_energy0_J - old.uas.energy_J
+        self._keep_log(d, old)
         reason = old.decision.reason if old.decision else old.result().record.reason
         o.attempts, o.car = o.attempts + 1, choice.car_id
         o.dispatch = f"in the air after an abort ({reason}): {choice.reason}"
@@ -288,6 +291,7 @@ class FleetRun:
         assert d.mission is not None and d.order is not None
         res = d.mission.result().record
         o = d.order
+        self._keep_log(d, d.mission)
         o.decision = res.decision or ""
         timed_out = res.outcome == "failure" and not d.mission.uas.depleted
         if res.outcome == "failure" and not timed_out:
@@ -303,6 +307,23 @@ class FleetRun:
             d.returning = True  # lands first (`_fly_agents`)
         else:
             self._landed(d)
+
+    def _keep_log(self, d: Drone, mission: Mission) -> None:
+        """A mission's summary and log as it ends (or is replaced in the air), for its folder
+        under missions/ (`rdv-sumo calibrate` reads them like any run's)."""
+        assert d.order is not None
+        o, sc = d.order, self.fs.scenario
+        result = mission.result()
+        who = dict(
+            scenario=sc.name,
+            seed=self.seed,
+            planner_kind=sc.planner.kind,
+            order_id=o.order_id,
+            drone=d.drone_id,
+            car=d.car,
+        )
+        label = f"order{o.order_id}-{d.drone_id}-{o.attempts}"
+        self.mission_logs.append(MissionLog(label, {**result.summary, **who}, result.log))
 
     def _landed(self, d: Drone) -> None:
         """The drone is back at its depot (or fell): charge its order, free it."""
@@ -466,6 +487,7 @@ class FleetRun:
             self.timings,
             dict(self.depots),
             str(self.world.base.network_path),
+            self.mission_logs,
         )
 
 
