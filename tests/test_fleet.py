@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -17,6 +18,7 @@ from rdv_sumo.fleet.config import load_fleet_scenario, parse_fleet_scenario
 from rdv_sumo.fleet.run import FleetRun, with_fleet
 from rdv_sumo.mission.scenario import ScenarioError, read_toml, resolve_scenario_path
 from rdv_sumo.outputs import atomic_path
+from rdv_sumo.viz.rundata import RunData
 
 SMALL = {
     "fleet.cars": 40,
@@ -101,6 +103,11 @@ def test_every_fleet_mission_has_a_run_folder_that_calibrate_reads(fleet_run, ca
     assert one["car"].startswith("ride_") and one["scenario"] == "berlin_fleet"
     log = pd.read_parquet(folders[0] / "log.parquet")
     assert {"pred_theta_lo_m", "pred_theta_var_paper_m2", "car_theta_true_m"} <= set(log)
+    run = RunData.load(folders[0])  # a whole run folder: animate and export read it as it is
+    assert run.network_file().is_file() and len(run.route) >= 2
+    flown = json.loads((out / "scenario.json").read_text())
+    assert flown["resolved"]["depots"]["west"] == [700.0, 1600.0]
+    assert Path(flown["resolved"]["network_file"]).is_file()
     capsys.readouterr()
     assert main(["calibrate", str(out), "--no-figures", "--out", str(out.parent / "cal")]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -100,6 +100,7 @@ def run_fleet_task(task: Task) -> dict[str, Any]:
             result.tracks,
             result.summary,
             missions=result.missions,
+            as_flown=result.as_flown,
         )
     return {"outcome": "done", **result.summary.to_dict()}
 

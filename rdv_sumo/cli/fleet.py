@@ -43,7 +43,15 @@ def write_fleet_folder(out: Path, result: object, figures: bool = True) -> list[
         write_figure(folder / "timeline.png", fleet_timeline(orders, tracks))
         return ["map.png", "timeline.png"]
 
-    return write_fleet_run(out, result.orders, result.tracks, result.summary, draw, result.missions)
+    return write_fleet_run(
+        out,
+        result.orders,
+        result.tracks,
+        result.summary,
+        draw,
+        result.missions,
+        result.as_flown,
+    )
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:

@@ -30,11 +30,15 @@ _PSI_CAR_TIME_S = 1200.0  # ψ covers the first 20 min of a car's trip (and a mi
 
 @dataclass(frozen=True)
 class CarView:
-    """The part of a world one mission sees: its car's route and the time step.  The fleet
+    """The part of a world one mission sees: its car's route and the time step (and, for the
+    mission's run folder, the network file, its bounds (m) and the route's edges).  The fleet
     steps the world; the mission only reads its car's observations."""
 
     path: Path
     time_step_s: float
+    network_path: str | None = None
+    bounds_m: tuple[float, float, float, float] | None = None
+    route_edges: tuple[str, ...] = ()
 
     def render(self, uas_xy_m: tuple[float, float], waypoints_m: list) -> None:
         """Drawing is the fleet world's (all drones at once)."""

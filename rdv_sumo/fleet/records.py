@@ -13,6 +13,7 @@ from typing import Any, Literal
 from rdv_sumo.mission.records import record_columns
 from rdv_sumo.outputs import write_run, write_summary, write_table
 
+FLEET_SCENARIO_FORMAT = "rdv-sumo-fleet/1"  # a fleet folder's scenario.json
 OrderOutcome = Literal["delivered", "aborted", "missed", "failed", "open"]
 
 
@@ -106,6 +107,7 @@ class MissionLog:
     label: str
     summary: dict[str, Any]
     log: list[Any]
+    files: dict[str, Any] = dataclasses.field(default_factory=dict)  # scenario.json, route
 
 
 def fleet_summary_columns() -> tuple[tuple[str, str], ...]:
@@ -124,9 +126,11 @@ def write_fleet_run(
     summary: FleetSummary,
     draw: Callable[[Path, Any, Any], list[str]] | None = None,
     missions: list[MissionLog] | None = None,
+    as_flown: dict[str, Any] | None = None,
 ) -> list[str]:
-    """A fleet's run folder: orders.parquet and tracks.parquet, each mission's folder
-    missions/<label>/ (summary.json, log.parquet: a run folder like `rdv-sumo run`'s), then
+    """A fleet's run folder: orders.parquet, tracks.parquet, scenario.json (the fleet as
+    flown: network file, depots), each mission's folder missions/<label>/ (a run folder like
+    `rdv-sumo run`'s: summary.json, log.parquet, scenario.json, route.parquet), then
     what `draw(out, orders, tracks)` writes (the figures; it returns their names), summary.json
     last, each atomically: a folder with a summary.json is complete.  The names written,
     summary first."""
@@ -141,10 +145,13 @@ def write_fleet_run(
     write_table(out / "orders.parquet", order_table)
     write_table(out / "tracks.parquet", track_table)
     written = ["orders.parquet", "tracks.parquet"]
+    if as_flown:
+        write_summary(out / "scenario.json", as_flown)
+        written.append("scenario.json")
     shutil.rmtree(out / "missions", ignore_errors=True)  # none of an earlier run may stay
     if missions:
         for m in missions:
-            write_run(out / "missions" / m.label, m.summary, m.log)
+            write_run(out / "missions" / m.label, m.summary, m.log, files=m.files)
         written.append("missions/")
     if draw is not None:
         written += draw(out, order_table, track_table)

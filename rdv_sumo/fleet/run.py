@@ -23,6 +23,7 @@ import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -31,9 +32,16 @@ from rdv_sumo.fleet.config import FleetScenario
 from rdv_sumo.fleet.dispatch import REPLAN_CAR_S, candidates, choose, eligible
 from rdv_sumo.fleet.drones import Drone, make_drones
 from rdv_sumo.fleet.orders import Order, order_schedule, poisson_bound
-from rdv_sumo.fleet.records import FleetSummary, MissionLog, OrderRecord, TrackRecord
+from rdv_sumo.fleet.records import (
+    FLEET_SCENARIO_FORMAT,
+    FleetSummary,
+    MissionLog,
+    OrderRecord,
+    TrackRecord,
+)
 from rdv_sumo.mission.loop import Mission
 from rdv_sumo.mission.profiles import spread_for_mission
+from rdv_sumo.mission.run_files import run_files
 from rdv_sumo.worlds.base import WorldError
 from rdv_sumo.worlds.sumo.fleet import SumoFleetWorld
 
@@ -63,6 +71,7 @@ class FleetResult:
     depots: dict[str, tuple[float, float]] = field(default_factory=dict)
     network_file: str = ""
     missions: list[MissionLog] = field(default_factory=list)  # every mission flown, as it ended
+    as_flown: dict = field(default_factory=dict)  # the folder's scenario.json
 
 
 class FleetRun:
@@ -323,7 +332,8 @@ class FleetRun:
             car=d.car,
         )
         label = f"order{o.order_id}-{d.drone_id}-{o.attempts}"
-        self.mission_logs.append(MissionLog(label, {**result.summary, **who}, result.log))
+        files = run_files(sc, self.seed, mission.world, mission.uas_config)
+        self.mission_logs.append(MissionLog(label, {**result.summary, **who}, result.log, files))
 
     def _landed(self, d: Drone) -> None:
         """The drone is back at its depot (or fell): charge its order, free it."""
@@ -404,7 +414,13 @@ class FleetRun:
         model = self.models.models[car_id]
         uas = drone.uas if start_m is None else dataclasses.replace(drone.uas, start_m=start_m)
         mission = Mission(
-            CarView(model.car.path, self.ts),
+            CarView(
+                model.car.path,
+                self.ts,
+                str(self.world.base.network_path),
+                self.world.bounds_m,
+                model.car.route_edges,
+            ),
             self.models.planner(car_id, uas),
             model.belief.regression,
             model.profile,
@@ -488,7 +504,27 @@ class FleetRun:
             dict(self.depots),
             str(self.world.base.network_path),
             self.mission_logs,
+            self._as_flown(),
         )
+
+    def _as_flown(self) -> dict:
+        """scenario.json of the fleet's folder: the [fleet] table and the scenario as flown,
+        and what the world worked out (the network file, its bounds, the depots, m)."""
+        sc = self.fs.scenario
+        return {
+            "format": FLEET_SCENARIO_FORMAT,
+            "name": sc.name,
+            "source": sc.source,
+            "world": sc.world,
+            "seed": int(self.seed),
+            "fleet": dataclasses.asdict(self.fs.fleet),
+            "uas": dataclasses.asdict(sc.uas),
+            "resolved": {
+                "network_file": str(Path(self.world.base.network_path).resolve()),
+                "bounds_m": [float(v) for v in self.world.bounds_m],
+                "depots": {k: [float(x), float(y)] for k, (x, y) in self.depots.items()},
+            },
+        }
 
 
 def run_fleet(fs: FleetScenario, seed: int | None = None, gui: bool = False) -> FleetResult:
