@@ -8,6 +8,7 @@ import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -250,3 +251,36 @@ def test_orders_are_listed_ones_and_seeded_poisson_ones_in_release_order():
     expected = fs.fleet.order_rate_per_h * 600.0 / 3600.0  # 667 at 4000/h
     assert abs((len(a) - 1) - expected) < 4 * expected**0.5
     assert {o.depot for o in a} == {"north", "south", "west"}
+
+
+@pytest.mark.sumo
+def test_a_fleet_folder_animates_and_exports(fleet_run, tmp_path, capsys):
+    """`rdv-sumo animate` and `export` on a fleet run's folder: one frame per fleet step,
+    every drone flight and mission car as trips inside the network's lon/lat bounds."""
+    from test_viz import _frames
+
+    from rdv_sumo.viz.fleetdata import FleetRunData
+    from rdv_sumo.viz.network import load_network_view
+
+    _, out = fleet_run
+    video = tmp_path / "fleet.mp4"
+    assert main(["animate", str(out), "--out", str(video)]) == 0
+    fleet = FleetRunData.load(out)
+    count, first, last = _frames(video)
+    assert count == len(fleet.times) and not np.array_equal(first, last)
+    geo = tmp_path / "fleet.geojson"
+    assert main(["export", str(out), "--geojson", "--out", str(geo)]) == 0
+    data = json.loads(geo.read_text())
+    kinds = [f["properties"]["kind"] for f in data["features"]]
+    assert kinds.count("depot") == 3 and kinds.count("destination") == len(fleet.orders)
+    assert kinds.count("uas") == len([f for f in fleet.flights() if len(f[2]) >= 2])
+    assert kinds.count("car") >= 1
+    lon0, lat0, lon1, lat1 = load_network_view(fleet.network_file()).lonlat_bounds()
+    for f in data["features"]:
+        geom = f["geometry"]
+        coords = geom["coordinates"] if geom["type"] == "LineString" else [geom["coordinates"]]
+        for c in coords:
+            assert lon0 <= c[0] <= lon1 and lat0 <= c[1] <= lat1, c
+        if f["properties"]["kind"] in ("uas", "car"):
+            assert np.all(np.diff([c[3] for c in coords]) > 0)
+    assert "frames" in capsys.readouterr().out

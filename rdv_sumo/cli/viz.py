@@ -3,7 +3,8 @@
     rdv-sumo animate RUN_DIR [--out FILE.mp4|FILE.gif] [--fps N] [--net FILE]
     rdv-sumo export RUN_DIR --geojson [--start-time ISO] [--out FILE] [--net FILE]
 
-Both read only the run folder (and the network file scenario.json names, or --net).  A run
+Both read only the run folder (and the network file scenario.json names, or --net); a fleet
+run's folder (`rdv-sumo fleet --out DIR`) gives the whole fleet's video and tracks.  A run
 folder, a network or a flag that cannot serve raises a UserError: one line, exit code 2.
 """
 
@@ -16,26 +17,42 @@ from typing import Any
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
-    from rdv_sumo.viz.animate import animate
+    from rdv_sumo.viz.animate import animate, animate_fleet
+    from rdv_sumo.viz.fleetdata import FleetRunData, is_fleet_folder
     from rdv_sumo.viz.rundata import RunData
 
-    run = RunData.load(args.run_dir)
     out = Path(args.out) if args.out else Path(args.run_dir) / "animation.mp4"
     start = time.perf_counter()
-    animate(run, out, fps=args.fps, net_file=args.net)
+    if is_fleet_folder(args.run_dir):
+        fleet = FleetRunData.load(args.run_dir)
+        animate_fleet(fleet, out, fps=args.fps, net_file=args.net)
+        frames = len(fleet.times)
+    else:
+        run = RunData.load(args.run_dir)
+        animate(run, out, fps=args.fps, net_file=args.net)
+        frames = len(run.log)
     print(
-        f"animation  {out}: {len(run.log)} frames at {args.fps:g} fps "
+        f"animation  {out}: {frames} frames at {args.fps:g} fps "
         f"({time.perf_counter() - start:.1f} s)"
     )
     return 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from rdv_sumo.viz.export import DEFAULT_START_TIME, tracks_geojson, write_geojson
+    from rdv_sumo.viz.export import (
+        DEFAULT_START_TIME,
+        fleet_geojson,
+        tracks_geojson,
+        write_geojson,
+    )
+    from rdv_sumo.viz.fleetdata import FleetRunData, is_fleet_folder
     from rdv_sumo.viz.rundata import RunData
 
-    run = RunData.load(args.run_dir)
-    data = tracks_geojson(run, args.start_time or DEFAULT_START_TIME, net_file=args.net)
+    start = args.start_time or DEFAULT_START_TIME
+    if is_fleet_folder(args.run_dir):
+        data = fleet_geojson(FleetRunData.load(args.run_dir), start, net_file=args.net)
+    else:
+        data = tracks_geojson(RunData.load(args.run_dir), start, net_file=args.net)
     out = Path(args.out) if args.out else Path(args.run_dir) / "tracks.geojson"
     write_geojson(data, out)
     print(f"geojson    {out}: {len(data['features'])} features")
@@ -45,14 +62,18 @@ def cmd_export(args: argparse.Namespace) -> int:
 def add_cli(sub: Any) -> None:
     """Register the `animate` and `export` subcommands."""
     anim = sub.add_parser("animate", help="a video of one run (MP4, or GIF for a .gif name)")
-    anim.add_argument("run_dir", help="the run folder (the --out of `rdv-sumo run`)")
+    anim.add_argument(
+        "run_dir", help="the run folder (the --out of `rdv-sumo run`, or of `rdv-sumo fleet`)"
+    )
     anim.add_argument("--out", default=None, help="video file (default RUN_DIR/animation.mp4)")
     anim.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
     anim.add_argument("--net", default=None, help="network file, if scenario.json's is gone")
     anim.set_defaults(func=cmd_animate)
 
     exp = sub.add_parser("export", help="the tracks of one run as GeoJSON")
-    exp.add_argument("run_dir", help="the run folder (the --out of `rdv-sumo run`)")
+    exp.add_argument(
+        "run_dir", help="the run folder (the --out of `rdv-sumo run`, or of `rdv-sumo fleet`)"
+    )
     exp.add_argument(
         "--geojson", action="store_true", required=True, help="GeoJSON (the one format so far)"
     )

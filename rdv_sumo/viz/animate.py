@@ -1,4 +1,5 @@
-"""`rdv-sumo animate RUN_DIR`: a video of the mission, one frame per log step.
+"""`rdv-sumo animate RUN_DIR`: a video of the mission, one frame per log step (of a fleet
+run's folder: every drone, every mission's car and the orders, one frame per fleet step).
 
 Each frame shows the network (or the straight road) and the route, the car, the UAS with its
 track coloured by phase, the current plan's four waypoints (PNR, RDV, landing, abort) and
@@ -24,7 +25,9 @@ from matplotlib.patches import Rectangle
 
 from rdv_sumo.errors import UserError
 from rdv_sumo.viz import style
+from rdv_sumo.viz.fleetdata import GROUND, FleetRunData
 from rdv_sumo.viz.map import draw_background, extent, network_for, phase_segments
+from rdv_sumo.viz.network import load_network_view
 from rdv_sumo.viz.rundata import RunData, RunFolderError
 
 WIDTH_PX, HEIGHT_PX = 1280, 720
@@ -327,15 +330,38 @@ def animate(
     progress: Callable[[int, int], None] | None = None,
 ) -> Path:
     """Write the video of `run` to `out` (.mp4, or .gif): one frame per log step."""
-    import imageio_ffmpeg
+    _check_video(out, fps)
+    return _encode(_Frames(run, net_file), Path(out), fps, progress)
 
-    out = Path(out)
+
+def animate_fleet(
+    fleet: FleetRunData,
+    out: str | Path,
+    fps: float = 10.0,
+    net_file: str | Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Write the video of a fleet run to `out` (.mp4, or .gif): one frame per fleet step."""
+    _check_video(out, fps)
+    return _encode(_FleetFrames(fleet, net_file), Path(out), fps, progress)
+
+
+def _check_video(out: str | Path, fps: float) -> None:
+    suffix = Path(out).suffix.lower()
     if fps <= 0:
         raise AnimationError(f"--fps must be positive, got {fps:g}")
+    if suffix != ".gif" and suffix not in (".mp4", ".m4v", ".mov"):
+        raise AnimationError(f"--out {Path(out).name}: name a .mp4 (or .m4v, .mov) or a .gif file")
+
+
+def _encode(
+    frames: Any, out: Path, fps: float, progress: Callable[[int, int], None] | None
+) -> Path:
+    """Every frame of `frames` (len, frame(i) → RGBA bytes) through ffmpeg into `out`, via a
+    temporary file renamed into place (no half-written video)."""
+    import imageio_ffmpeg
+
     gif = out.suffix.lower() == ".gif"
-    if not gif and out.suffix.lower() not in (".mp4", ".m4v", ".mov"):
-        raise AnimationError(f"--out {out.name}: name a .mp4 (or .m4v, .mov) or a .gif file")
-    frames = _Frames(run, net_file)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp{out.suffix}")  # ffmpeg picks the muxer by suffix
     if gif:  # one palette per frame, streamed (no frame is held back)
@@ -388,3 +414,125 @@ def animate(
         tmp.unlink(missing_ok=True)
         raise
     return out
+
+
+_TRAIL_S = 30.0  # how much of a drone's flight the fleet video keeps behind it (s)
+
+
+class _FleetFrames:
+    """A fleet run's figure: the network and the depots drawn once; per step every airborne
+    drone (coloured by its phase) with its last 30 s of track, every mission's car, and the
+    orders' destinations by state (waiting, on a car, delivered, given up)."""
+
+    def __init__(self, fleet: FleetRunData, net_file: str | Path | None = None) -> None:
+        self.fleet = fleet
+        net = load_network_view(fleet.network_file(net_file))
+        self.fig = fig = style.figure(
+            WIDTH_PX / style.VIDEO_DPI, HEIGHT_PX / style.VIDEO_DPI, dpi=style.VIDEO_DPI
+        )
+        fig.set_facecolor("white")
+        ax = fig.add_axes((0.03, 0.05, 0.72, 0.90))
+        xmin, ymin, xmax, ymax = net.bounds_m
+        ax.add_collection(
+            LineCollection(net.lanes, colors=style.LANE_COLOR, linewidths=style.LANE_WIDTH)
+        )
+        for name, (x, y) in fleet.depots.items():
+            ax.plot(x, y, "s", color=style.DEPOT_COLOR, ms=8, mfc="white", mew=1.8, zorder=6)
+            ax.annotate(name, (x, y), xytext=(5, 5), textcoords="offset points", **style.text())
+        ax.set_xlim(xmin, xmax)
+        ax.set_ylim(ymin, ymax)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        s = fleet.summary
+        fig.text(
+            0.77,
+            0.93,
+            f"{s.get('scenario')} · seed {s.get('seed')}\n{s.get('cars')} ride-share cars, "
+            f"{s.get('drones')} drones at {s.get('depots')} depots\n{s.get('orders')} orders: "
+            f"{s.get('delivered')} delivered, {s.get('battery_failures')} battery failures",
+            va="top",
+            **style.text(),
+        )
+        self.clock = fig.text(0.77, 0.70, "", va="top", **style.text(fontsize=style.TITLE_SIZE))
+        from matplotlib.lines import Line2D
+
+        def key(marker: str, color: str, label: str) -> Line2D:
+            return Line2D([], [], ls="", marker=marker, color=color, label=label)
+
+        handles = [
+            key("o", style.PHASE_COLORS[p], f"drone, {p}")
+            for p in ("deciding", "committed", "landing", "aborting")
+            if p in style.PHASE_COLORS
+        ]
+        handles += [key("D", style.CAR_COLOR, "a mission's car")]
+        handles += [key("P", c, f"destination, {k}") for k, c in _ORDER_STATE_COLORS.items()]
+        handles += [key("s", style.DEPOT_COLOR, "depot")]
+        fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.765, 0.55), frameon=False)
+        self.trails = LineCollection([], colors=style.UAS_COLOR, linewidths=0.8, alpha=0.5)
+        ax.add_collection(self.trails)
+        self.drones = ax.scatter([], [], s=22, zorder=8, edgecolors="white", linewidths=0.5)
+        self.cars = ax.scatter([], [], s=14, marker="D", color=style.CAR_COLOR, zorder=7)
+        self.destinations = ax.scatter([], [], s=22, marker="P", zorder=5)
+        self.animated = [self.trails, self.destinations, self.cars, self.drones, self.clock]
+        for a in self.animated:
+            a.set_animated(True)
+        fig.canvas.draw()
+        self._background = fig.canvas.copy_from_bbox(fig.bbox)
+        tracks = fleet.tracks.sort_values(["time_s", "drone"])
+        self.times = fleet.times
+        self._at = {t: g for t, g in tracks.groupby("time_s", sort=True)}
+        self._air = tracks[~tracks["phase"].isin(GROUND)]
+        o = fleet.orders
+        self._orders = (
+            o[["destination_x_m", "destination_y_m"]].to_numpy(float),
+            o["release_time_s"].to_numpy(float),
+            o["drop_time_s"].to_numpy(float),
+            o["delivery_time_s"].to_numpy(float),
+        )
+
+    def update(self, i: int) -> None:
+        t = float(self.times[i])
+        now = self._at[t]
+        up = now[~now["phase"].isin(GROUND)]
+        self.drones.set_offsets(up[["x_m", "y_m"]].to_numpy(float).reshape(-1, 2))
+        self.drones.set_color([style.PHASE_COLORS.get(p, style.UAS_COLOR) for p in up["phase"]])
+        recent = self._air[(self._air["time_s"] <= t) & (self._air["time_s"] >= t - _TRAIL_S)]
+        self.trails.set_segments(
+            [
+                g[["x_m", "y_m"]].to_numpy(float)
+                for (drone, order), g in recent.groupby(["drone", "order_id"])
+                if len(g) > 1 and drone in set(up["drone"])
+            ]
+        )
+        cars = [xy for c in self.fleet.cars() if (xy := c.at(t)) is not None]
+        self.cars.set_offsets(np.asarray(cars, float).reshape(-1, 2))
+        xy, released, dropped, delivered = self._orders
+        seen = released <= t
+        # (NaN times compare False: an order never dropped stays "waiting")
+        state = np.where(delivered <= t, "delivered", np.where(dropped <= t, "on a car", "waiting"))
+        colors = [_ORDER_STATE_COLORS[k] for k in state[seen]]
+        self.destinations.set_offsets(xy[seen].reshape(-1, 2))
+        self.destinations.set_color(colors)
+        self.clock.set_text(
+            f"fleet time {t:6.0f} s\n{len(up)} drones airborne\n"
+            f"{int((delivered <= t).sum())} delivered, {int(((dropped <= t) & ~(delivered <= t)).sum())}"
+            " on cars"
+        )
+
+    def frame(self, i: int) -> memoryview:
+        canvas = self.fig.canvas
+        canvas.restore_region(self._background)
+        self.update(i)
+        for a in self.animated:
+            if a is self.clock:
+                self.fig.draw_artist(a)
+            else:
+                a.axes.draw_artist(a)
+        return canvas.buffer_rgba()
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+
+_ORDER_STATE_COLORS = {"waiting": "#9467bd", "on a car": "#ff7f0e", "delivered": "#2ca02c"}

@@ -8,6 +8,10 @@ A GeoJSON FeatureCollection (RFC 7946, WGS84 lon/lat):
 - Points (``[lon, lat, 0]``) for the depot, the four waypoints planned at the decision (PNR,
   RDV, landing, abort) and the rendezvous, each with its role and time in its properties.
 
+A fleet run's folder (`rdv-sumo fleet --out DIR`) exports the same way (`fleet_geojson`): a
+LineString per drone flight and per mission's car, Points for the depots and for every order's
+destination (with its outcome and times).
+
 Only runs on a geo-referenced SUMO network can be exported; anything else is an ExportError,
 a UserError (the CLI prints it on one line and exits with code 2).
 """
@@ -23,7 +27,9 @@ import numpy as np
 
 from rdv_sumo.outputs import atomic_path
 from rdv_sumo.viz import style
+from rdv_sumo.viz.fleetdata import FleetRunData
 from rdv_sumo.viz.map import network_for
+from rdv_sumo.viz.network import NetworkView, load_network_view
 from rdv_sumo.viz.rundata import RunData, RunFolderError
 
 DEFAULT_START_TIME = "2024-01-01T00:00:00+00:00"  # SUMO time 0; so SUMO time is time of day
@@ -59,13 +65,7 @@ def tracks_geojson(
             "no geo-reference; GeoJSON export needs a SUMO run on a geo-referenced "
             "network"
         )
-    net = network_for(run, net_file)
-    if not net.geo_referenced:
-        raise ExportError(
-            f"network {net.path.name} of {where} has no geo-reference (no "
-            "projection in its <location>); GeoJSON export needs a geo-referenced "
-            "network (an OpenStreetMap one such as berlin_adlershof)"
-        )
+    net = _geo_network(network_for(run, net_file), where)
     t0 = start_time.timestamp()
     log = run.log
     sim = (log["world_time_s"] if "world_time_s" in log else log["time_s"]).to_numpy(float)
@@ -158,6 +158,109 @@ def tracks_geojson(
             "time": "coordinate 4 = start_time + SUMO simulation time, unix s",
         },
     }
+
+
+def fleet_geojson(
+    fleet: FleetRunData,
+    start_time: datetime | str = DEFAULT_START_TIME,
+    net_file: str | Path | None = None,
+) -> dict[str, Any]:
+    """A fleet run as GeoJSON: every drone flight and every mission's car as trips
+    (``[lon, lat, 0, unix_time]``, unix_time = start time + SUMO time), the depots and the
+    orders' destinations as Points."""
+    if isinstance(start_time, str):
+        start_time = parse_start_time(start_time)
+    net = _geo_network(load_network_view(fleet.network_file(net_file)), fleet.run_dir)
+    t0 = start_time.timestamp() + fleet.sumo_offset_s  # fleet clock -> unix time
+
+    def line(xy: np.ndarray, times: np.ndarray) -> list[list[float]]:
+        lon, lat = net.xy_to_lonlat(xy[:, 0], xy[:, 1])
+        return [
+            [round(float(a), 7), round(float(b), 7), 0, round(float(t0 + t), 3)]
+            for a, b, t in zip(lon, lat, times, strict=True)
+        ]
+
+    def point(x: float, y: float) -> list[float]:
+        lon, lat = net.xy_to_lonlat(np.array([x]), np.array([y]))
+        return [round(float(lon[0]), 7), round(float(lat[0]), 7), 0]
+
+    features: list[dict[str, Any]] = []
+    for drone, order, g in fleet.flights():
+        if len(g) >= 2:
+            features.append(
+                _feature(
+                    "LineString",
+                    line(g[["x_m", "y_m"]].to_numpy(float), g["time_s"].to_numpy(float)),
+                    {
+                        "id": f"{drone}/order{order}",
+                        "kind": "uas",
+                        "drone": drone,
+                        "order_id": order,
+                        "car": str(g["car"].iloc[0]),
+                        "color": style.UAS_COLOR,
+                    },
+                )
+            )
+    for car in fleet.cars():
+        if len(car.times_s) >= 2:
+            features.append(
+                _feature(
+                    "LineString",
+                    line(car.xy_m, car.times_s),
+                    {
+                        "id": f"{car.car}/{car.mission}",
+                        "kind": "car",
+                        "car": car.car,
+                        "mission": car.mission,
+                        "color": style.CAR_COLOR,
+                    },
+                )
+            )
+    for name, (x, y) in fleet.depots.items():
+        features.append(_feature("Point", point(x, y), {"id": name, "kind": "depot"}))
+    for o in fleet.orders.to_dict("records"):
+        times = {
+            k: (round(t0 + float(o[k]), 3) if np.isfinite(o[k]) else None)
+            for k in ("release_time_s", "drop_time_s", "delivery_time_s")
+        }
+        features.append(
+            _feature(
+                "Point",
+                point(o["destination_x_m"], o["destination_y_m"]),
+                {
+                    "id": f"order{o['order_id']}",
+                    "kind": "destination",
+                    "order_id": int(o["order_id"]),
+                    "depot": o["depot"],
+                    "outcome": o["outcome"],
+                    "car": o["car"],
+                    "drone": o["drone"],
+                    **{k.replace("_time_s", "_unix"): v for k, v in times.items()},
+                },
+            )
+        )
+    s = fleet.summary
+    return {
+        "type": "FeatureCollection",
+        "features": features,
+        "properties": {
+            "scenario": s.get("scenario"),
+            "seed": s.get("seed"),
+            "network": s.get("world", {}).get("network"),
+            "start_time": start_time.isoformat(),
+            "time": "coordinate 4 = start_time + SUMO simulation time, unix s",
+        },
+    }
+
+
+def _geo_network(net: NetworkView, where: Any) -> NetworkView:
+    if not net.geo_referenced:
+        raise ExportError(
+            f"network {net.path.name} of {where} has no geo-reference (no projection in its "
+            "<location>); GeoJSON export needs a geo-referenced network (an OpenStreetMap one "
+            "such as berlin_adlershof)"
+        )
+    return net
 
 
 def _feature(kind: str, coordinates: Any, properties: dict[str, Any]) -> dict[str, Any]:
