@@ -97,6 +97,8 @@ def check_plan(
     # cost: w_var·Var + t₂ + t₃ − w_t₁·t₁ (+ the small weight that makes the abort leg unique)
     w_var = 0.0 if cfg.kind == "risk_neutral" else cfg.variance_weight
     f = w_var * var + t[1] + t[2] - cfg.decision_time_weight * t[0] + cfg.abort_time_weight * t[3]
+    if committed:  # (+ the weight on the meeting's and the landing's energy, after the commit)
+        f += cfg.commit_energy_weight * (e[1] + e[2])
     assert plan.objective == pytest.approx(f, rel=1e-9, abs=1e-9)
     assert plan.decision_time_s == t[0]
     assert plan.rendezvous_time_s == pytest.approx(t[0] + t[1])
@@ -132,7 +134,8 @@ def test_problem_layout(planner):
     p = planner.parameters(inputs)
     assert p.shape == (planner.problem.params.size,)
     assert planner.problem.params.unpack(p)["theta0"] == inputs.theta0_m
-    assert p.size == 2 + 3 + 2 + 2 + 4 + 2 + 2 + 2 + 2 + 1 + 1  # … lane offset, weights, Var[θ₀], c
+    assert p.size == 2 + 3 + 2 + 2 + 4 + 2 + 2 + 2 + 3 + 1 + 1  # … lane offset, weights, Var[θ₀], c
+    assert planner.problem.params.unpack(p)["w_energy"] == 0.0  # weighed after the commit only
     lbx, ubx, lbg, ubg = planner.bounds(False)
     vmax = planner.uas.max_speed_mps
     np.testing.assert_array_equal(lbx, [-vmax] * 8 + [1.0] * 4)
@@ -493,3 +496,22 @@ def test_a_forked_planner_plans_for_its_own_sites_on_buffers_of_its_own():
         np.testing.assert_allclose(f.durations_s, r.durations_s, atol=1e-6)
     with pytest.raises(ValueError, match="one type"):
         base.fork(dataclasses.replace(other, max_speed_mps=10.0))
+
+
+def test_after_the_commit_the_energy_weight_buys_a_cheaper_meeting():
+    """commit_energy_weight (1/J) weighs E₂ + E₃ in the committed solves only: the same
+    rendezvous problem, met on a cheaper (slower) flight that still satisfies every row."""
+    blr, _ = warm_regression()
+    inputs = first_inputs(blr)
+    plain = make_planner()
+    cheap = make_planner(dataclasses.replace(PlannerConfig(), commit_energy_weight=1.0))
+    before = [pl.solve(inputs) for pl in (plain, cheap)]
+    np.testing.assert_allclose(before[0].durations_s, before[1].durations_s, atol=1e-6)
+    after = [pl.solve(inputs, committed=True) for pl in (plain, cheap)]
+    assert all(a.ok for a in after)
+    e_plain, e_cheap = (float(a.energies_J[1] + a.energies_J[2]) for a in after)
+    assert e_cheap < 0.9 * e_plain
+    assert float(after[1].durations_s[1] + after[1].durations_s[2]) > float(
+        after[0].durations_s[1] + after[0].durations_s[2]
+    )
+    check_plan(cheap, inputs, after[1], committed=True)  # every row, recomputed in numpy

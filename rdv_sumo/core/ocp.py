@@ -72,6 +72,7 @@ def param_layout(dim: int, psi_table: int = 0) -> Layout:
             ("rdv_offset", 2),
             ("w_var", 1),
             ("w_t1", 1),
+            ("w_energy", 1),
             ("var0", 1),
             ("var_scale", 1),
             ("psi_table", psi_table),
@@ -255,6 +256,9 @@ def build_problem(
     # in the text, so any feasible (v₄, t₄) would do and solvers return arbitrary ones; a tiny
     # weight on t₄ makes it unique: the fastest way home that the energy allows.
     f = q["w_var"] * var + t[1] + t_w + t[2] - q["w_t1"] * t[0] + abort_time_weight * t[3]
+    # After the decision the planner may weigh the energy of the meeting and the landing
+    # (J): the flight the worst case was judged on is the cheapest one (`core.risk`).
+    f = f + q["w_energy"] * (energies[1] + energies[2])
     if early:
         f = f + SLACK_WEIGHT * z[decision["slack"]][0]
     outputs = {

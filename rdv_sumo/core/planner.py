@@ -97,8 +97,9 @@ class PlannerConfig:
     solver: SolverName = "sqp"
     max_iterations: int = 100
     abort_time_weight: float = 1e-3
+    commit_energy_weight: float = 0.0
 
-    __optional__ = ("abort_time_weight",)
+    __optional__ = ("abort_time_weight", "commit_energy_weight")
 
     def __post_init__(self) -> None:
         if not 0 < self.dwell_time_s <= self.horizon_s / 3:
@@ -112,6 +113,8 @@ class PlannerConfig:
             raise ValueError("variance_weight must be >= 0")
         if self.decision_time_weight < 0:
             raise ValueError("decision_time_weight must be >= 0")
+        if self.commit_energy_weight < 0:
+            raise ValueError("commit_energy_weight must be >= 0")
         if not 0 <= self.abort_time_weight <= 0.1:
             raise ValueError(
                 "abort_time_weight must lie in [0, 0.1]: it only picks among equal plans"
@@ -394,6 +397,8 @@ class RendezvousPlanner:
         if none is, the returned plan has ok=False and the caller must not fly it.
         """
         p = self.parameters(inputs)
+        if committed:  # after the decision: the meeting's energy weighs too
+            p[self._p_slices["w_energy"]] = self.config.commit_energy_weight
         have_warm = warm and self._warm is not None and self._warm_committed == committed
         attempts: list[tuple[str, dict | None]] = []
         if have_warm:

@@ -38,6 +38,7 @@ from rdv_sumo.core.risk import (
     confidence_bound_m,
     decide,
     look_ahead_fires,
+    worst_case,
 )
 from rdv_sumo.core.spread import NoiseScale
 from rdv_sumo.core.uas import UAS, UASConfig
@@ -407,16 +408,8 @@ class Mission:
         st.last_plan, st.flown_since_plan = plan, 0.0
         self._aim_theta_m = plan.rendezvous_theta_m
         cfg = self.planner.config
-        prediction = self.planner.prediction(inputs)
-        self._paper_var_m2 = float(prediction.paper_var_m2(plan.rendezvous_time_s)[0])
-        ctx = RiskInputs(
-            plan,
-            prediction,
-            self.world.path,
-            self.uas_config,
-            cfg.horizon_s,
-            cfg.dwell_time_s,
-        )
+        ctx = self._risk_inputs(plan, inputs)
+        self._paper_var_m2 = float(ctx.prediction.paper_var_m2(plan.rendezvous_time_s)[0])
         assessed = assess(ctx, self.risk)
         energy_avail = self.uas.energy_above_reserve_J
         margin = energy_avail - assessed[0].mission_J  # what the worst case leaves (J)
@@ -434,7 +427,7 @@ class Mission:
             shape = self.planner.shape
             if shape is not None and shape.decision is not None:
                 # the bound at the decision is read from the decision plans' own residuals
-                ctx = replace(ctx, prediction=replace(ctx.prediction, shape=shape.decision))
+                ctx = self._risk_inputs(plan, inputs, at_decision=True)
                 assessed = assess(ctx, self.risk)
             decision = decide(
                 ctx, self.risk, energy_avail, rule=cfg.variant.decision_rule, assessed=assessed
@@ -450,6 +443,28 @@ class Mission:
             else:
                 st.abort(t, decision.reason, self._abort_legs(plan, 0.0), decision)
         return plan, assessed[1]
+
+    def _risk_inputs(self, plan: Plan, inputs: PlanInputs, at_decision: bool = False) -> RiskInputs:
+        """What the risk check looks at for `plan`; `at_decision`: with the bound read from
+        the decision plans' own residual shape (when the shape has one)."""
+        cfg, prediction = self.planner.config, self.planner.prediction(inputs)
+        shape = self.planner.shape
+        if at_decision and shape is not None and shape.decision is not None:
+            prediction = replace(prediction, shape=shape.decision)
+        return RiskInputs(
+            plan, prediction, self.world.path, self.uas_config, cfg.horizon_s, cfg.dwell_time_s
+        )
+
+    def _meeting_assured(self, plan: Plan, inputs: PlanInputs) -> bool:
+        """After proceeding: the committed plan holds and a car at either end of the current
+        bound could still be met, and S_L reached, within the energy above the reserve (the
+        decision's worst case, from here and now)."""
+        if not plan.ok:
+            return False
+        ctx = self._risk_inputs(plan, inputs, at_decision=True)
+        wc = worst_case(ctx, self.risk.confidence_z, self.risk.worst_case)
+        avail = self.uas.energy_above_reserve_J
+        return wc.mission_J <= avail + 1e-6 * max(1.0, abs(avail))
 
     def _pursuing(self, obs: Observation, t: float, st: _State) -> None:
         if not obs.car_active:
@@ -470,7 +485,8 @@ class Mission:
             )
             st.legs = []
             return None
-        plan = self.planner.solve(self._inputs(obs), committed=True)
+        inputs = self._inputs(obs)
+        plan = self.planner.solve(inputs, committed=True)
         if plan.ok:
             st.commit_plan, st.commit_time = plan, t
             self._aim_theta_m = plan.rendezvous_theta_m
@@ -481,10 +497,13 @@ class Mission:
             # No new plan and the last one's rendezvous time has passed without a capture.
             st.phase, st.reason, st.legs = "aborting", f"rendezvous lost: {plan.status}", []
             return plan
-        # Every step, whatever the plan says: the flight home must still fit after it.
-        if not self._home_after_step_fits(self._commit_velocity(t, st), t):
-            # A committed miss: one more step towards the car and the flight home would no
-            # longer fit the battery (reserve included); give up while it still does.
+        # Every step: past the point where the flight home no longer fits, the UAS goes on
+        # only while meeting the car is assured, as the decision judged it (the worst case
+        # inside the current bound fits the energy); otherwise it gives up while home still
+        # fits: a committed miss (it can no longer both meet the car and reach S_L).
+        if not self._home_after_step_fits(
+            self._commit_velocity(t, st), t
+        ) and not self._meeting_assured(plan, inputs):
             st.phase, st.legs = "aborting", []
             st.reason = "committed miss: meeting the car would leave too little energy to get home"
         return plan
