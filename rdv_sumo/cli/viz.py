@@ -17,20 +17,20 @@ from typing import Any
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
-    from rdv_sumo.viz.animate import animate, animate_fleet
+    from rdv_sumo.viz.animate import animate
     from rdv_sumo.viz.fleetdata import FleetRunData, is_fleet_folder
     from rdv_sumo.viz.rundata import RunData
 
     out = Path(args.out) if args.out else Path(args.run_dir) / "animation.mp4"
     start = time.perf_counter()
+    run: RunData | FleetRunData
     if is_fleet_folder(args.run_dir):
-        fleet = FleetRunData.load(args.run_dir)
-        animate_fleet(fleet, out, fps=args.fps, net_file=args.net)
-        frames = len(fleet.times)
+        run = FleetRunData.load(args.run_dir)
+        frames = len(run.times)
     else:
         run = RunData.load(args.run_dir)
-        animate(run, out, fps=args.fps, net_file=args.net)
         frames = len(run.log)
+    animate(run, out, fps=args.fps, net_file=args.net)
     print(
         f"animation  {out}: {frames} frames at {args.fps:g} fps "
         f"({time.perf_counter() - start:.1f} s)"

@@ -323,27 +323,19 @@ class _Frames:
 
 
 def animate(
-    run: RunData,
+    run: RunData | FleetRunData,
     out: str | Path,
     fps: float = 10.0,
     net_file: str | Path | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Path:
-    """Write the video of `run` to `out` (.mp4, or .gif): one frame per log step."""
+    """Write the video of `run` to `out` (.mp4, or .gif): one frame per log step of a
+    mission, or per fleet step of a fleet run."""
     _check_video(out, fps)
-    return _encode(_Frames(run, net_file), Path(out), fps, progress)
-
-
-def animate_fleet(
-    fleet: FleetRunData,
-    out: str | Path,
-    fps: float = 10.0,
-    net_file: str | Path | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> Path:
-    """Write the video of a fleet run to `out` (.mp4, or .gif): one frame per fleet step."""
-    _check_video(out, fps)
-    return _encode(_FleetFrames(fleet, net_file), Path(out), fps, progress)
+    frames = (
+        _FleetFrames(run, net_file) if isinstance(run, FleetRunData) else _Frames(run, net_file)
+    )
+    return _encode(frames, Path(out), fps, progress)
 
 
 def _check_video(out: str | Path, fps: float) -> None:
