@@ -282,7 +282,8 @@ def build_problem(
 
 
 def make_solver(problem: Problem, solver: str, max_iterations: int = 100) -> ca.Function:
-    """sqpmethod+qrqp (fast, warm-startable) or Ipopt (the reference), silent either way."""
+    """sqpmethod+qrqp (fast, warm-startable), Ipopt (the reference) or "ipopt_warm" (Ipopt
+    started from a solution and its multipliers), silent either way."""
     if solver == "sqp":
         opts = {
             "qpsol": "qrqp",
@@ -305,18 +306,22 @@ def make_solver(problem: Problem, solver: str, max_iterations: int = 100) -> ca.
             "calc_lam_p": False,
         }
         return ca.nlpsol("rdv_sqp", "sqpmethod", problem.nlp, opts)
-    opts = {
-        "ipopt": {
-            "print_level": 0,
-            "tol": 1e-9,
-            "max_iter": max(max_iterations, 300),
-            "bound_relax_factor": 0.0,
-            "constr_viol_tol": 1e-9,
-            "sb": "yes",
-        },
-        "print_time": False,
-        "error_on_fail": False,
+    ipopt = {
+        "print_level": 0,
+        "tol": 1e-9,
+        "max_iter": max(max_iterations, 300),
+        "bound_relax_factor": 0.0,
+        "constr_viol_tol": 1e-9,
+        "sb": "yes",
     }
+    if solver == "ipopt_warm":  # from a solution and its multipliers: start near the end
+        ipopt.update(
+            warm_start_init_point="yes",
+            warm_start_bound_push=1e-9,
+            warm_start_mult_bound_push=1e-9,
+            mu_init=1e-6,
+        )
+    opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
     return ca.nlpsol("rdv_ipopt", "ipopt", problem.nlp, opts)
 
 

@@ -411,6 +411,14 @@ class RendezvousPlanner:
                 if self._warm_source == "sqp":
                     start.update(lam_x0=self._warm[1], lam_g0=self._warm[2])
                 attempts.append(("sqp", start))
+            if committed and self._warm_source == "ipopt":
+                # after the commit Ipopt's own multipliers, with a warm-started interior point
+                attempts.append(
+                    (
+                        "ipopt_warm",
+                        {"x0": z_shifted, "lam_x0": self._warm[1], "lam_g0": self._warm[2]},
+                    )
+                )
             attempts.append(("ipopt", {"x0": z_shifted}))
         attempts.append(("ipopt", None))  # None: the heuristic guess, made only if needed
         elapsed, plan = 0.0, None
@@ -423,8 +431,9 @@ class RendezvousPlanner:
                 if name == "sqp":
                     z, g, lam_x, lam_g, stats, out = self._solve_sqp(p, committed, start)
                 else:
-                    sol = self._reference(p=p, **self._bounds_dm[committed], **start)
-                    stats = self._reference.stats()
+                    solver = self._warm_ipopt() if name == "ipopt_warm" else self._reference
+                    sol = solver(p=p, **self._bounds_dm[committed], **start)
+                    stats = solver.stats()
                     z, g = sol["x"].full().ravel(), sol["g"].full().ravel()
                     lam_x, lam_g = sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel()
             except RuntimeError:
@@ -540,6 +549,12 @@ class RendezvousPlanner:
         self._warm_committed = committed
         self._warm_time_s = inputs.car_time_s
         self._warm_source = source
+
+    def _warm_ipopt(self) -> ca.Function:
+        """Ipopt warm-started from the last solution and its multipliers (built at first use)."""
+        if self.__dict__.get("_ipopt_warm") is None:
+            self._ipopt_warm = make_solver(self.problem, "ipopt_warm", self.config.max_iterations)
+        return self._ipopt_warm
 
     def fork(self, uas: UASConfig) -> RendezvousPlanner:
         """This planner for another drone of the same type (another start, landing and abort
