@@ -102,6 +102,7 @@ def test_every_fleet_mission_has_a_run_folder_that_calibrate_reads(fleet_run, ca
     assert len(folders) == s["missions_flown"]
     one = json.loads((folders[0] / "summary.json").read_text())
     assert one["car"].startswith("ride_") and one["scenario"] == "berlin_fleet"
+    assert one["residual_shape"]["decision"]  # the city default: the calibrated model
     log = pd.read_parquet(folders[0] / "log.parquet")
     assert {"pred_theta_lo_m", "pred_theta_var_paper_m2", "car_theta_true_m"} <= set(log)
     run = RunData.load(folders[0])  # a whole run folder: animate and export read it as it is

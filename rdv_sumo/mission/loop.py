@@ -38,7 +38,6 @@ from rdv_sumo.core.risk import (
     confidence_bound_m,
     decide,
     look_ahead_fires,
-    worst_case,
 )
 from rdv_sumo.core.spread import NoiseScale
 from rdv_sumo.core.uas import UAS, UASConfig
@@ -222,26 +221,34 @@ class Mission:
             self.uas.fly(np.zeros(2), left)
 
     def _fly_home(
-        self, target_m: np.ndarray, duration_s: float, planned_speed_mps: float | None = None
+        self,
+        target_m: np.ndarray,
+        duration_s: float,
+        planned_speed_mps: float | None = None,
+        time_left_s: float | None = None,
     ) -> bool:
         """Fly towards `target_m` as fast as the energy left allows (no faster than
-        `planned_speed_mps`, the plan's own leg, when given); True once there."""
+        `planned_speed_mps`, the plan's own leg, when given, unless that would not arrive
+        within `time_left_s`, the mission's time left); True once there."""
         dist = float(np.hypot(*(target_m - self.uas.position_m)))
         if dist <= self.config.landing_tolerance_m:
             return True
+        vmax = self.uas_config.max_speed_mps
         speed = fastest_speed_within_mps(
             dist,
             self.uas.energy_above_reserve_J,
             self.uas.mass_kg,
             self.uas_config.hover_coeff_W_per_kg,
-            self.uas_config.max_speed_mps,
+            vmax,
         )
         if planned_speed_mps is not None and planned_speed_mps > 0.0:
             # never slower than the most economical speed: slower costs more per metre
-            econ = economical_speed_mps(
-                self.uas_config.hover_coeff_W_per_kg, self.uas_config.max_speed_mps
-            )
+            econ = economical_speed_mps(self.uas_config.hover_coeff_W_per_kg, vmax)
             speed = max(min(speed, planned_speed_mps), econ)
+        if time_left_s is not None:
+            # arrive before the mission's end: the committed-miss check priced the flight home
+            # at this speed, the reserve included, so the battery allows it
+            speed = min(max(speed, dist / max(time_left_s, duration_s)), vmax)
         self.uas.fly_towards(target_m, speed, duration_s)
         return float(np.hypot(*(target_m - self.uas.position_m))) <= self.config.landing_tolerance_m
 
@@ -455,17 +462,6 @@ class Mission:
             plan, prediction, self.world.path, self.uas_config, cfg.horizon_s, cfg.dwell_time_s
         )
 
-    def _meeting_assured(self, plan: Plan, inputs: PlanInputs) -> bool:
-        """After proceeding: the committed plan holds and a car at either end of the current
-        bound could still be met, and S_L reached, within the energy above the reserve (the
-        decision's worst case, from here and now)."""
-        if not plan.ok:
-            return False
-        ctx = self._risk_inputs(plan, inputs, at_decision=True)
-        wc = worst_case(ctx, self.risk.confidence_z, self.risk.worst_case)
-        avail = self.uas.energy_above_reserve_J
-        return wc.mission_J <= avail + 1e-6 * max(1.0, abs(avail))
-
     def _pursuing(self, obs: Observation, t: float, st: _State) -> None:
         if not obs.car_active:
             st.abort(t, f"car left the route ({obs.event}) before the rendezvous", [])
@@ -485,8 +481,7 @@ class Mission:
             )
             st.legs = []
             return None
-        inputs = self._inputs(obs)
-        plan = self.planner.solve(inputs, committed=True)
+        plan = self.planner.solve(self._inputs(obs), committed=True)
         if plan.ok:
             st.commit_plan, st.commit_time = plan, t
             self._aim_theta_m = plan.rendezvous_theta_m
@@ -497,13 +492,10 @@ class Mission:
             # No new plan and the last one's rendezvous time has passed without a capture.
             st.phase, st.reason, st.legs = "aborting", f"rendezvous lost: {plan.status}", []
             return plan
-        # Every step: past the point where the flight home no longer fits, the UAS goes on
-        # only while meeting the car is assured, as the decision judged it (the worst case
-        # inside the current bound fits the energy); otherwise it gives up while home still
-        # fits: a committed miss (it can no longer both meet the car and reach S_L).
-        if not self._home_after_step_fits(
-            self._commit_velocity(t, st), t
-        ) and not self._meeting_assured(plan, inputs):
+        # Every step, whatever the plan says: the flight home must still fit after it.
+        if not self._home_after_step_fits(self._commit_velocity(t, st), t):
+            # A committed miss: one more step towards the car and the flight home would no
+            # longer fit the battery (reserve included); give up while it still does.
             st.phase, st.legs = "aborting", []
             st.reason = "committed miss: meeting the car would leave too little energy to get home"
         return plan
@@ -562,7 +554,8 @@ class Mission:
                 if st.commit_plan is not None
                 else None
             )
-            if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts, leg3):
+            left = self.config.max_duration_s - t - ts  # land before the mission's end
+            if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts, leg3, left):
                 st.phase, st.outcome = "done", "rendezvous"
                 st.reason = st.reason or "parcel delivered; landed at S_L"
         elif st.phase == "aborting":
@@ -574,7 +567,7 @@ class Mission:
                     np.hypot(*(home - self.uas.position_m)) <= self.config.landing_tolerance_m
                 )
             else:
-                arrived = self._fly_home(home, ts)
+                arrived = self._fly_home(home, ts, None, self.config.max_duration_s - t - ts)
             if arrived:
                 st.phase, st.outcome = "done", "abort"
 
