@@ -12,7 +12,13 @@ import numpy as np
 import pytest
 from test_calibrate import _synthetic_run
 
-from rdv_sumo.batch.calibrate import calibration_report, collect, fit_shape, shape_toml
+from rdv_sumo.batch.calibrate import (
+    calibration_report,
+    collect,
+    fit_shape,
+    forecasts_of_run,
+    shape_toml,
+)
 from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.regression import PolynomialBasis, make_psi
 from rdv_sumo.core.shape import LEVELS, ResidualShape
@@ -219,3 +225,13 @@ def test_the_paper_model_is_scored_on_the_same_forecasts():
     # a log without the column scores no paper model
     bare = [(n, s, log.drop(columns="pred_theta_var_paper_m2")) for n, s, log in runs]
     assert calibration_report(collect(bare))["all_plans"]["crps_paper_same_forecasts_m"] is None
+
+
+def test_a_run_with_a_decision_shape_and_nothing_scoreable_is_skipped():
+    """A short fleet mission can end before any plan's rendezvous time: no forecast, no error."""
+    rng = np.random.default_rng(9)
+    fitted = fit_shape(collect(_decision_biased_runs(rng, 60, None)), bins=1, decision_bins=1)
+    summary, log = _synthetic_run(rng, 5.0, n=5)
+    log = log.iloc[:6]  # every plan looks 10 s ahead, past the end of this log
+    summary = {**summary, "residual_shape": fitted.to_dict()}
+    assert forecasts_of_run("short", summary, log).empty

@@ -130,8 +130,10 @@ def forecasts_of_run(name: str, summary: dict[str, Any], log: pd.DataFrame) -> p
         return _scored(out, shape)
     # the plan at the decision is read with the decision plans' own shape, as the risk check did
     dec = out["at_decision"].to_numpy(bool)
-    parts = [_scored(out[~dec], shape), _scored(out[dec], shape.decision)]
-    joined = pd.concat([p for p in parts if not p.empty])
+    parts = [p for p in (_scored(out[~dec], shape), _scored(out[dec], shape.decision)) if len(p)]
+    if not parts:  # nothing of this run could be scored
+        return pd.DataFrame()
+    joined = pd.concat(parts)
     return joined.sort_values("time_s", kind="stable").reset_index(drop=True)
 
 
