@@ -254,6 +254,7 @@ class RendezvousPlanner:
         self._evaluate = _Buffered(evaluate if evaluate is not None else self.problem.evaluate)
         self._buffer_bounds: bool | None = None  # which bounds the SQP buffers hold
         self._feasibility: Feasibility | None = None  # phase 1, built at the first failure
+        self._ipopt_warm: ca.Function | None = None  # Ipopt from a solution, built at first use
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._warm_committed = False
         self._warm_time_s = 0.0
@@ -552,7 +553,7 @@ class RendezvousPlanner:
 
     def _warm_ipopt(self) -> ca.Function:
         """Ipopt warm-started from the last solution and its multipliers (built at first use)."""
-        if self.__dict__.get("_ipopt_warm") is None:
+        if self._ipopt_warm is None:
             self._ipopt_warm = make_solver(self.problem, "ipopt_warm", self.config.max_iterations)
         return self._ipopt_warm
 

@@ -431,11 +431,9 @@ class Mission:
             trigger = "look_ahead"  # the baselines decide at t₁ ≤ ε only
         st.worst_margin_J = margin
         if trigger is not None:
-            shape = self.planner.shape
-            if shape is not None and shape.decision is not None:
-                # the bound at the decision is read from the decision plans' own residuals
-                ctx = self._risk_inputs(plan, inputs, at_decision=True)
-                assessed = assess(ctx, self.risk)
+            at_decision = self._at_decision(ctx)
+            if at_decision is not ctx:  # the decision plans' own residual shape: assess anew
+                ctx, assessed = at_decision, assess(at_decision, self.risk)
             decision = decide(
                 ctx, self.risk, energy_avail, rule=cfg.variant.decision_rule, assessed=assessed
             )
@@ -451,16 +449,25 @@ class Mission:
                 st.abort(t, decision.reason, self._abort_legs(plan, 0.0), decision)
         return plan, assessed[1]
 
-    def _risk_inputs(self, plan: Plan, inputs: PlanInputs, at_decision: bool = False) -> RiskInputs:
-        """What the risk check looks at for `plan`; `at_decision`: with the bound read from
-        the decision plans' own residual shape (when the shape has one)."""
-        cfg, prediction = self.planner.config, self.planner.prediction(inputs)
-        shape = self.planner.shape
-        if at_decision and shape is not None and shape.decision is not None:
-            prediction = replace(prediction, shape=shape.decision)
+    def _risk_inputs(self, plan: Plan, inputs: PlanInputs) -> RiskInputs:
+        """What the risk check looks at for `plan`."""
+        cfg = self.planner.config
         return RiskInputs(
-            plan, prediction, self.world.path, self.uas_config, cfg.horizon_s, cfg.dwell_time_s
+            plan,
+            self.planner.prediction(inputs),
+            self.world.path,
+            self.uas_config,
+            cfg.horizon_s,
+            cfg.dwell_time_s,
         )
+
+    def _at_decision(self, ctx: RiskInputs) -> RiskInputs:
+        """`ctx` with the bound read from the decision plans' own residual shape; `ctx`
+        itself when the shape has none."""
+        shape = ctx.prediction.shape
+        if shape is None or shape.decision is None:
+            return ctx
+        return replace(ctx, prediction=replace(ctx.prediction, shape=shape.decision))
 
     def _pursuing(self, obs: Observation, t: float, st: _State) -> None:
         if not obs.car_active:

@@ -489,12 +489,13 @@ class _FleetFrames:
         up = now[~now["phase"].isin(GROUND)]
         self.drones.set_offsets(up[["x_m", "y_m"]].to_numpy(float).reshape(-1, 2))
         self.drones.set_color([style.PHASE_COLORS.get(p, style.UAS_COLOR) for p in up["phase"]])
+        flying = set(up["drone"])
         recent = self._air[(self._air["time_s"] <= t) & (self._air["time_s"] >= t - _TRAIL_S)]
         self.trails.set_segments(
             [
                 g[["x_m", "y_m"]].to_numpy(float)
-                for (drone, order), g in recent.groupby(["drone", "order_id"])
-                if len(g) > 1 and drone in set(up["drone"])
+                for (drone, _), g in recent.groupby(["drone", "order_id"])
+                if len(g) > 1 and drone in flying
             ]
         )
         cars = [xy for c in self.fleet.cars() if (xy := c.at(t)) is not None]
