@@ -26,7 +26,9 @@ from rdv_sumo.core.energy import (
     least_leg_energy_J,
     segment_energy_J,
 )
+from rdv_sumo.core.hold import HoldCourse, hold_course
 from rdv_sumo.core.planner import Plan, PlanInputs, RendezvousPlanner
+from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.profile import HistoricalProfile
 from rdv_sumo.core.pursuit import intercept_velocity
 from rdv_sumo.core.regression import BayesianLinearRegression, Posterior
@@ -57,6 +59,9 @@ class MissionConfig:
     capture_radius_m: float = 5.0
     max_duration_s: float = 600.0
     landing_tolerance_m: float = 1.0
+    commit_course: Literal["replan", "hold"] = "replan"
+
+    __optional__ = ("commit_course",)
 
     def __post_init__(self) -> None:
         if self.time_step_s <= 0 or self.max_duration_s <= 0:
@@ -65,6 +70,11 @@ class MissionConfig:
             raise ValueError("warmup_steps must be non-negative")
         if self.capture_radius_m <= 0 or self.landing_tolerance_m <= 0:
             raise ValueError("capture_radius_m and landing_tolerance_m must be positive")
+        if self.commit_course not in ("replan", "hold"):
+            raise ValueError(
+                f"commit_course must be 'replan' (the paper: re-solve the OCP with t1 = 0) or "
+                f"'hold' (get ahead of the bound and wait), not {self.commit_course!r}"
+            )
 
 
 @dataclass
@@ -96,6 +106,7 @@ class _State:
     safety_violations: int = 0
     worst_margin_J: float | None = None  # energy left above the last plan's worst case
     decision_trigger: str | None = None  # "t1" (t₁ ≤ ε) or "look_ahead"
+    hold: HoldCourse | None = None  # the committed course when it waits for the car
 
     def abort(
         self, t: float, reason: str, legs: list[_Leg], decision: Decision | None = None
@@ -420,6 +431,10 @@ class Mission:
         assessed = assess(ctx, self.risk)
         energy_avail = self.uas.energy_above_reserve_J
         margin = energy_avail - assessed[0].mission_J  # what the worst case leaves (J)
+        # With the waiting course, the committed-miss check keeps the way home: price it too.
+        hold_margin = self._hold_margin_J(ctx, t)
+        if hold_margin is not None:
+            margin = min(margin, hold_margin)
         trigger = None
         if plan.decision_time_s <= cfg.decision_time_s:
             trigger = "t1"
@@ -437,6 +452,13 @@ class Mission:
             decision = decide(
                 ctx, self.risk, energy_avail, rule=cfg.variant.decision_rule, assessed=assessed
             )
+            if decision.action == "proceed" and hold_margin is not None and hold_margin < 0:
+                reason = (
+                    "no point to wait for the car leaves the flight home with the parcel, "
+                    "should it not come"
+                    + (f" (short by {-hold_margin:.0f} J)" if math.isfinite(hold_margin) else "")
+                )
+                decision = replace(decision, action="abort", reason=reason)
             if trigger == "look_ahead" and decision.action != "proceed":
                 # The look-ahead is a chance to proceed while the worst case still fits, not a
                 # reason to give up early: the abort path still holds, t₁ ≤ ε decides as before.
@@ -488,6 +510,9 @@ class Mission:
             )
             st.legs = []
             return None
+        if self.config.commit_course == "hold":
+            self._hold(obs, t, st)
+            return None
         plan = self.planner.solve(self._inputs(obs), committed=True)
         if plan.ok:
             st.commit_plan, st.commit_time = plan, t
@@ -506,6 +531,46 @@ class Mission:
             st.phase, st.legs = "aborting", []
             st.reason = "committed miss: meeting the car would leave too little energy to get home"
         return plan
+
+    def _hold_course(self, prediction: Prediction, offset_m: Any, t: float) -> HoldCourse | None:
+        """The waiting course from here at t (s) on `prediction` (`core.hold`), keeping the
+        way home where it can."""
+        return hold_course(
+            self.uas.position_m,
+            prediction,
+            self.risk.confidence_z,
+            self.world.path,
+            np.asarray(offset_m, dtype=float),
+            self.uas_config,
+            max(self.config.max_duration_s - t, self.config.time_step_s),
+            self.config.time_step_s,
+            self.uas.energy_J,
+        )
+
+    def _hold_margin_J(self, ctx: RiskInputs, t: float) -> float | None:
+        """For a decision that prices the way home (the risk and robust rules, with the waiting
+        course): the most energy a reachable waiting point leaves above the loaded flight
+        home on arrival (J), should the car not come; None otherwise."""
+        rule = self.planner.config.variant.decision_rule
+        if self.config.commit_course != "hold" or rule == "nominal":
+            return None
+        course = self._hold_course(ctx.prediction, ctx.plan.rendezvous_offset_m, t)
+        return -math.inf if course is None else course.home_margin_J
+
+    def _hold(self, obs: Observation, t: float, st: _State) -> None:
+        """After proceeding, the waiting course (`core.hold`): ahead of the bound's fast end,
+        then hover until the car comes; the flight home must still fit after every step."""
+        inputs = self._inputs(obs)
+        course = self._hold_course(self.planner.prediction(inputs), inputs.rendezvous_offset_m, t)
+        st.hold = course
+        if course is None:
+            st.phase, st.legs = "aborting", []
+            st.reason = "rendezvous lost: no point of the bound can be reached within v_max"
+            return
+        self._aim_theta_m = course.theta_m
+        if not self._home_after_step_fits(course.velocity_mps, t):
+            st.phase, st.legs, st.hold = "aborting", [], None
+            st.reason = "committed miss: meeting the car would leave too little energy to get home"
 
     def _commit_velocity(self, t: float, st: _State) -> np.ndarray:
         """This step's velocity after proceeding: what is left of the latest commit plan's leg
@@ -548,6 +613,8 @@ class Mission:
                 st.safety_violations += 1
         elif st.phase == "pursuing":
             self.uas.fly(st.pursuit_velocity, ts)
+        elif st.phase == "committed" and st.hold is not None:
+            self.uas.fly(st.hold.velocity_mps, ts)
         elif st.phase == "committed" and st.commit_plan is not None:
             # What is left of leg 2 of the latest feasible commit plan; then hover at the point.
             leg = st.commit_plan
@@ -561,6 +628,8 @@ class Mission:
                 if st.commit_plan is not None
                 else None
             )
+            if st.hold is not None:  # the waiting course priced its landing economically
+                leg3 = economical_speed_mps(self.uas_config.hover_coeff_W_per_kg, np.inf)
             left = self.config.max_duration_s - t - ts  # land before the mission's end
             if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts, leg3, left):
                 st.phase, st.outcome = "done", "rendezvous"
