@@ -155,6 +155,7 @@ OUT_OF_RANGE = [
     ("risk", r"^confidence_z = 1\.96", "confidence_z = 0.0", "confidence_z"),
     ("mission", r"^time_step_s = 1\.0", "time_step_s = 0.0", "time_step_s"),
     ("mission", r"^warmup_steps = 30", "warmup_steps = -1", "warmup_steps"),
+    ("mission", r'^commit_course = "replan"', 'commit_course = "chase"', "commit_course"),
     ("regression", r"^prior_variance = 200\.0", "prior_variance = -3.0", "prior_variance"),
     ("regression", r"^prior_mean = \[\]", "prior_mean = [1.0]", "prior_mean"),
     ("history", r"^decay_time_s = 200\.0", "decay_time_s = -200.0", "decay_time_s"),

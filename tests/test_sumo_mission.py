@@ -80,6 +80,21 @@ def test_berlin_missions_decide_in_lockstep(berlin, seed):
     assert s["sumo_time_s"] == pytest.approx(log["world_time_s"].iloc[-1])
     _check_log(log, _route_path(berlin, seed), lanes_across=3)
     _check_bounds(log, s)
+    _check_way_home(log, berlin)
+
+
+def _check_way_home(log: pd.DataFrame, scenario) -> None:
+    """The waiting course (Berlin's commit) solves no OCP after the decision, and on every
+    committed step the UAS could still fly home with the parcel at the economical speed
+    √(2α): m·d·(v/2 + α/v) with v = √(2α) is m·d·√(2α) (J)."""
+    assert scenario.mission.commit_course == "hold"
+    u = scenario.uas
+    committed = log[log["phase"] == "committed"]
+    decided = committed["time_s"] == committed["time_s"].min()
+    assert (committed.loc[~decided, "solver_status"].fillna("") == "").all()  # no re-solve
+    d = np.hypot(*(committed[["uas_x_m", "uas_y_m"]].to_numpy() - np.asarray(u.abort_m)).T)
+    need = u.loaded_mass_kg * d * np.sqrt(2.0 * u.hover_coeff_W_per_kg)
+    assert np.all(committed["energy_J"].to_numpy() >= need - 1e-6)
 
 
 def _check_bounds(log: pd.DataFrame, summary: dict) -> None:
