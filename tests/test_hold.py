@@ -19,13 +19,13 @@ ROAD = LinePath((0.0, 0.0), (1.0, 0.0), 5000.0)  # the x axis, θ in metres
 UAS = UASConfig(start_m=(600.0, 300.0), landing_m=(600.0, 300.0), abort_m=(600.0, 300.0))
 
 
-def _car(speed_mps: float, spread: ProcessSpread = ProcessSpread()) -> Prediction:
+def _car(speed_mps: float, spread: ProcessSpread | None = None) -> Prediction:
     """A car at θ = 0 driving at `speed_mps` (w = [v, 0]: φ = [1, h]), known exactly unless
     `spread` widens it."""
     basis = PolynomialBasis(1)
     psi = ClosedFormPsi(basis, LinearDecayProfile(10.0, 1e6))
     post = Posterior(np.array([speed_mps, 0.0]), np.zeros((2, 2)), 30)
-    return Prediction(0.0, 0.0, post, psi, 0.0, 1.0, spread)
+    return Prediction(0.0, 0.0, post, psi, 0.0, 1.0, spread or ProcessSpread())
 
 
 def _brute(uas_xy, theta_at, tau_lo_at, T, energy_J=None, uas=UAS):

@@ -515,3 +515,34 @@ def test_after_the_commit_the_energy_weight_buys_a_cheaper_meeting():
         after[0].durations_s[1] + after[0].durations_s[2]
     )
     check_plan(cheap, inputs, after[1], committed=True)  # every row, recomputed in numpy
+
+
+def test_a_failed_phase_one_solve_is_judged_by_its_rows_not_its_slacks():
+    """Ipopt may stop (restoration failure) at a point whose slacks are zero while the rows are
+    far off: the violation is the rows' own at that point, so it is not taken as feasible
+    (Braunschweig, seed 1014, 2 kJ, risk_neutral: 'a feasible point exists' where the rows were
+    off by 73 m)."""
+    import casadi as ca
+
+    from rdv_sumo.core.ocp import Feasibility
+
+    def stopped(**kw):  # z kept, zero slacks, rows g = (3, −5) against g = 0
+        z = np.asarray(kw["x0"], dtype=float)[:2]
+        rows = np.array([3.0, -5.0])
+        return {"x": ca.DM(np.concatenate([z, np.zeros(4)])), "g": ca.DM(np.r_[rows, rows])}
+
+    feas = Feasibility(stopped, 2, 2)
+    zeros = np.zeros(2)
+    violation, z = feas.violation(np.array([1.0, 2.0]), np.zeros(0), zeros, zeros + 9, zeros, zeros)
+    assert violation == 5.0 and z.tolist() == [1.0, 2.0]
+
+    # and a phase-1 point that does hold its rows to slack s reports s
+    def solved(**kw):
+        z = np.asarray(kw["x0"], dtype=float)[:2]
+        g = np.array([-0.25, 0.0])  # rows: g + s_lo with s_lo = (0.25, 0) on lbg = 0
+        return {"x": ca.DM(np.r_[z, 0.25, 0.0, 0.0, 0.0]), "g": ca.DM(np.r_[g + [0.25, 0.0], g])}
+
+    violation, _ = Feasibility(solved, 2, 2).violation(
+        np.zeros(2), np.zeros(0), zeros, zeros + 9, zeros, zeros
+    )
+    assert violation == 0.25

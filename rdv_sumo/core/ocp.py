@@ -362,7 +362,12 @@ class Feasibility:
         except RuntimeError:
             return float("inf"), np.asarray(z0, dtype=float)
         x = sol["x"].full().ravel()
-        return float(np.max(x[self.n_z :], initial=0.0)), x[: self.n_z]
+        # The rows' own violation at the point reached, not the slacks': a failed phase-1 solve
+        # stops at a point whose slacks may be zero while its rows are far off.
+        rows = sol["g"].full().ravel()[:n] - x[self.n_z : self.n_z + n]  # g = (g + s_lo) − s_lo
+        off = np.maximum(np.maximum(lbg - rows, rows - ubg), 0.0)
+        off = np.where(np.isnan(off), np.inf, off)
+        return float(np.max(off, initial=0.0)), x[: self.n_z]
 
 
 def build_feasibility(problem: Problem) -> Feasibility:
