@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rdv_sumo.core.hold import hold_course
+from rdv_sumo.core.hold import arrival_times_s, hold_course
 from rdv_sumo.core.path import LinePath
 from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.profile import LinearDecayProfile
@@ -55,7 +55,7 @@ def test_a_known_car_is_met_where_it_will_be_at_the_cheapest_time():
     x0 = np.array([400.0, 150.0])
     c = hold_course(x0, car, 1.96, ROAD, np.zeros(2), UAS, 200.0, 1.0)
     assert c is not None
-    T = np.arange(1.0, 200.0 + 1e-9, 0.5)
+    T = arrival_times_s(1.0, 200.0)
     costs = _brute(x0, lambda t: 10.0 * t, lambda t: t, T)[:, 0]
     k = int(np.argmin(costs))
     assert c.arrive_s == pytest.approx(T[k])
@@ -76,7 +76,7 @@ def test_with_a_spread_it_waits_ahead_of_the_fast_end_until_the_slow_end():
     car = _car(10.0, ProcessSpread(4.0, 20.0))
     x0 = np.array([400.0, 150.0])
     c = hold_course(x0, car, 1.96, ROAD, np.zeros(2), UAS, 200.0, 1.0)
-    T = np.arange(1.0, 200.0 + 1e-9, 0.5)
+    T = arrival_times_s(1.0, 200.0)
     _, lo, hi = car.end_trajectories_m(T, 1.96)
     k = int(np.argmin(np.abs(T - c.arrive_s)))
     assert c.theta_m == pytest.approx(hi[k])
@@ -109,7 +109,7 @@ def test_it_keeps_the_way_home_where_a_point_allows_and_reports_the_best_margin(
     uas = UASConfig(start_m=(300.0, 300.0), landing_m=(2500.0, 0.0), abort_m=(300.0, 300.0))
     car = _car(10.0)
     x0 = np.array([400.0, 150.0])
-    T = np.arange(1.0, 200.0 + 1e-9, 0.5)
+    T = arrival_times_s(1.0, 200.0)
     free = hold_course(x0, car, 1.96, ROAD, np.zeros(2), uas, 200.0, 1.0)
     assert free.home_margin_J == math.inf  # no battery given: nothing to keep
     seen = set()

@@ -29,7 +29,20 @@ from rdv_sumo.core.path import Path
 from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.uas import UASConfig
 
-_GRID_STEP_S = 0.5  # the meeting times tried (s)
+# The arrival times tried (s): every 0.5 s for the first minute, where meetings are cheap and
+# close, every 2 s after (as the risk check's own grid is coarse far out).
+_NEAR_STEP_S, _NEAR_S, _FAR_STEP_S = 0.5, 60.0, 2.0
+
+
+def arrival_times_s(step_s: float, horizon_s: float) -> np.ndarray:
+    """The arrival times T the course tries, from one step to the horizon (s)."""
+    top = max(horizon_s, step_s)
+    near = min(top, step_s + _NEAR_S)
+    return np.unique(
+        np.concatenate(
+            [np.arange(step_s, near, _NEAR_STEP_S), np.arange(near, top, _FAR_STEP_S), [top]]
+        )
+    )
 
 
 @dataclass(frozen=True)
@@ -71,7 +84,7 @@ def hold_course(
     the UAS could still fly to S_A with the parcel on arrival, the cheapest (the
     committed-miss check flies that home should the car not come); the cheapest of all when
     there are none (then `home_margin_J` < 0)."""
-    T = np.arange(step_s, max(horizon_s, step_s) + 1e-9, _GRID_STEP_S)
+    T = arrival_times_s(step_s, horizon_s)
     _, lo, hi = prediction.end_trajectories_m(T, z)
     pos = path.position(hi) + np.asarray(offset_m, dtype=float)
     d = np.hypot(*(pos - np.asarray(uas_xy_m, dtype=float)).T)

@@ -542,7 +542,8 @@ class Mission:
             self.world.path,
             np.asarray(offset_m, dtype=float),
             self.uas_config,
-            max(self.config.max_duration_s - t, self.config.time_step_s),
+            # the plan's own horizon t_max (the risk check's), within the mission's time left
+            min(self.planner.config.horizon_s, self.config.max_duration_s - t),
             self.config.time_step_s,
             self.uas.energy_J,
         )
