@@ -358,10 +358,10 @@ class Mission:
         self._log.append(self._row(t, obs, plan, rho, phase, uas_prev, energy_prev))
         self._last_step_plan = plan
         shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
-        self.world.render(
-            (float(self.uas.position_m[0]), float(self.uas.position_m[1])),
-            [tuple(map(float, w)) for w in shown.waypoints_m] if shown else [],
-        )
+        waypoints = [tuple(map(float, w)) for w in shown.waypoints_m] if shown else []
+        if st.phase == "committed" and st.hold is not None:  # the waiting point, then S_L
+            waypoints = [tuple(map(float, st.hold.point_m)), tuple(self.uas_config.landing_m)]
+        self.world.render((float(self.uas.position_m[0]), float(self.uas.position_m[1])), waypoints)
 
         self._k += 1  # the step [t, t + T_s] has been flown
         self._prev = (uas_prev, car_prev)
