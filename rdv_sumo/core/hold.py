@@ -29,20 +29,12 @@ from rdv_sumo.core.path import Path
 from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.uas import UASConfig
 
-# The arrival times tried (s): every 0.5 s for the first minute, where meetings are cheap and
-# close, every 2 s after (as the risk check's own grid is coarse far out).
-_NEAR_STEP_S, _NEAR_S, _FAR_STEP_S = 0.5, 60.0, 2.0
+_STEP_S = 0.5  # the arrival times tried are every 0.5 s (the risk check's near grid)
 
 
 def arrival_times_s(step_s: float, horizon_s: float) -> np.ndarray:
     """The arrival times T the course tries, from one step to the horizon (s)."""
-    top = max(horizon_s, step_s)
-    near = min(top, step_s + _NEAR_S)
-    return np.unique(
-        np.concatenate(
-            [np.arange(step_s, near, _NEAR_STEP_S), np.arange(near, top, _FAR_STEP_S), [top]]
-        )
-    )
+    return np.arange(step_s, max(horizon_s, step_s) + 1e-9, _STEP_S)
 
 
 @dataclass(frozen=True)

@@ -542,8 +542,10 @@ class Mission:
             self.world.path,
             np.asarray(offset_m, dtype=float),
             self.uas_config,
-            # the plan's own horizon t_max (the risk check's), within the mission's time left
-            min(self.planner.config.horizon_s, self.config.max_duration_s - t),
+            # the mission's time left, not the plan's t_max: the route may pass near home
+            # later, and waiting there costs little (measured: with t_max, 11 fewer deliveries
+            # at 3 kJ on the operating curves)
+            max(self.config.max_duration_s - t, self.config.time_step_s),
             self.config.time_step_s,
             self.uas.energy_J,
         )
