@@ -533,8 +533,10 @@ def test_a_failed_phase_one_solve_is_judged_by_its_rows_not_its_slacks():
 
     feas = Feasibility(stopped, 2, 2)
     zeros = np.zeros(2)
-    violation, z = feas.violation(np.array([1.0, 2.0]), np.zeros(0), zeros, zeros + 9, zeros, zeros)
-    assert violation == 5.0 and z.tolist() == [1.0, 2.0]
+    violation, z, slack = feas.violation(
+        np.array([1.0, 2.0]), np.zeros(0), zeros, zeros + 9, zeros, zeros
+    )
+    assert violation == 5.0 and slack == 0.0 and z.tolist() == [1.0, 2.0]
 
     # and a phase-1 point that does hold its rows to slack s reports s
     def solved(**kw):
@@ -542,7 +544,7 @@ def test_a_failed_phase_one_solve_is_judged_by_its_rows_not_its_slacks():
         g = np.array([-0.25, 0.0])  # rows: g + s_lo with s_lo = (0.25, 0) on lbg = 0
         return {"x": ca.DM(np.r_[z, 0.25, 0.0, 0.0, 0.0]), "g": ca.DM(np.r_[g + [0.25, 0.0], g])}
 
-    violation, _ = Feasibility(solved, 2, 2).violation(
+    violation, _, slack = Feasibility(solved, 2, 2).violation(
         np.zeros(2), np.zeros(0), zeros, zeros + 9, zeros, zeros
     )
-    assert violation == 0.25
+    assert violation == 0.25 and slack == 0.25

@@ -343,9 +343,10 @@ class Feasibility:
         ubx: np.ndarray,
         lbg: np.ndarray,
         ubg: np.ndarray,
-    ) -> tuple[float, np.ndarray]:
-        """The least largest row violation found from `z0` (inf when the solver raises) and
-        the point of the decision variables that reached it."""
+    ) -> tuple[float, np.ndarray, float]:
+        """From `z0`: the largest row violation at the point phase 1 reached (inf when the
+        solver raises), that point of the decision variables, and the largest slack there
+        (what phase 1 itself claims; the two differ when its solve stopped short)."""
         n = self.n_rows
         lo = np.where(np.isfinite(lbg), lbg, -1e20)
         hi = np.where(np.isfinite(ubg), ubg, 1e20)
@@ -360,14 +361,15 @@ class Feasibility:
                 ubg=np.concatenate([np.full(n, np.inf), hi]),
             )
         except RuntimeError:
-            return float("inf"), np.asarray(z0, dtype=float)
+            return float("inf"), np.asarray(z0, dtype=float), float("inf")
         x = sol["x"].full().ravel()
         # The rows' own violation at the point reached, not the slacks': a failed phase-1 solve
         # stops at a point whose slacks may be zero while its rows are far off.
         rows = sol["g"].full().ravel()[:n] - x[self.n_z : self.n_z + n]  # g = (g + s_lo) − s_lo
         off = np.maximum(np.maximum(lbg - rows, rows - ubg), 0.0)
         off = np.where(np.isnan(off), np.inf, off)
-        return float(np.max(off, initial=0.0)), x[: self.n_z]
+        slack = float(np.max(x[self.n_z :], initial=0.0))
+        return float(np.max(off, initial=0.0)), x[: self.n_z], slack
 
 
 def build_feasibility(problem: Problem) -> Feasibility:

@@ -473,22 +473,24 @@ class RendezvousPlanner:
         starts = [a[1]["x0"] for a in attempts if a[1] is not None][:1]  # the warm start
         starts += [self.initial_guess(inputs, committed, f) for f in (0.6, 0.3)]
         b = self._bounds[committed]
-        violation, z_feas = min(
-            (
-                self._feasibility.violation(np.asarray(z0, dtype=float).ravel(), p, *b[:4])
-                for z0 in starts
-            ),
-            key=lambda r: r[0],
-        )
+        found = [
+            self._feasibility.violation(np.asarray(z0, dtype=float).ravel(), p, *b[:4])
+            for z0 in starts
+        ]
+        # The verdict reads the rows at the points phase 1 reached; the rescue starts from the
+        # point phase 1 itself calls feasible (least slack), even where its solve stopped short
+        # of it: Ipopt from there often finds the plan.
+        violation = min(f[0] for f in found)
+        _, z_feas, slack = min(found, key=lambda f: f[2])
         last = plan.status if plan is not None else "every attempt raised"
-        if violation <= _FEAS_TOL:
+        if slack <= _FEAS_TOL:
             rescued = self._from_feasible_point(z_feas, p, committed, inputs, last)
             if rescued is not None:
                 return dataclasses.replace(
                     rescued, solve_time_s=elapsed + time.perf_counter() - t_start
                 )
         elapsed += time.perf_counter() - t_start
-        if violation > _FEAS_TOL:
+        if violation > _FEAS_TOL:  # no point phase 1 reached holds the rows
             failure, status = (
                 "infeasible",
                 (
