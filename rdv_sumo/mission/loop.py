@@ -633,7 +633,9 @@ class Mission:
             )
             if st.hold is not None:  # the waiting course priced its landing economically
                 leg3 = economical_speed_mps(self.uas_config.hover_coeff_W_per_kg, np.inf)
-            left = self.config.max_duration_s - t - ts  # land before the mission's end
+            # land by the mission's end: this step and the rest (the committed-miss check
+            # priced the flight home from the end of this step in max_duration − t − T_s)
+            left = self.config.max_duration_s - t
             if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts, leg3, left):
                 st.phase, st.outcome = "done", "rendezvous"
                 st.reason = st.reason or "parcel delivered; landed at S_L"
@@ -646,7 +648,7 @@ class Mission:
                     np.hypot(*(home - self.uas.position_m)) <= self.config.landing_tolerance_m
                 )
             else:
-                arrived = self._fly_home(home, ts, None, self.config.max_duration_s - t - ts)
+                arrived = self._fly_home(home, ts, None, self.config.max_duration_s - t)
             if arrived:
                 st.phase, st.outcome = "done", "abort"
 
