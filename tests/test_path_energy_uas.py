@@ -305,3 +305,16 @@ def test_lateral_offset_is_the_distance_across_the_route():
     assert lateral_offset_m(p, 50.0, (53.0, -6.4)) == pytest.approx(-6.4)  # along: ignored
     assert lateral_offset_m(p, 150.0, (97.0, 150.0)) == pytest.approx(3.0)  # left of northward
     np.testing.assert_allclose(left_normal(p, 150.0), [-1.0, 0.0])
+
+
+def test_economical_leg_energy_is_the_least_energy_without_a_time_limit():
+    """m·d·(v/2 + α/v) at v = √(2α) = m·d·√(2α); it is what `least_leg_energy_J` gives with all
+    the time it needs, and no speed does better (brute force over speeds)."""
+    from rdv_sumo.core.energy import economical_leg_energy_J, least_leg_energy_J
+
+    d = np.array([0.0, 10.0, 400.0])
+    e = economical_leg_energy_J(d, 1.0, 1.0, 14.1)
+    np.testing.assert_allclose(e, d * np.sqrt(2.0), rtol=1e-12)
+    assert e[2] == pytest.approx(least_leg_energy_J(400.0, 1.0, 1.0, 14.1, 1e6), rel=1e-12)
+    speeds = np.linspace(0.1, 14.1, 2000)
+    assert e[2] <= np.min(straight_leg_energy_J(400.0, 400.0 / speeds, 1.0, 1.0)) + 1e-9

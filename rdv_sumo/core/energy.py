@@ -45,6 +45,15 @@ def economical_speed_mps(hover_coeff: float, max_speed_mps: float) -> float:
     return min(math.sqrt(2.0 * hover_coeff), max_speed_mps) if hover_coeff > 0 else max_speed_mps
 
 
+def economical_leg_energy_J(
+    distance_m: Any, mass_kg: float, hover_coeff: float, max_speed_mps: float
+) -> Any:
+    """Energy of covering `distance_m` at the economical speed v = `economical_speed_mps`:
+    m·d·(v/2 + α/v) (J); arrays welcome (no time limit: see `least_leg_energy_J`)."""
+    v = economical_speed_mps(hover_coeff, max_speed_mps)
+    return mass_kg * distance_m * (v / 2.0 + hover_coeff / v)
+
+
 def fastest_speed_within_mps(
     distance_m: float, energy_J: float, mass_kg: float, hover_coeff: float, max_speed_mps: float
 ) -> float:

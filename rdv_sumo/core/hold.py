@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rdv_sumo.core.energy import economical_speed_mps
+from rdv_sumo.core.energy import economical_leg_energy_J, straight_leg_energy_from_sq_J
 from rdv_sumo.core.path import Path
 from rdv_sumo.core.prediction import Prediction
 from rdv_sumo.core.uas import UASConfig
@@ -88,13 +88,15 @@ def hold_course(
     k = np.minimum(np.searchsorted(lo, hi, side="left"), T.size - 1)
     tau_lo = np.maximum(T[k], T)
     land_d = np.hypot(*(np.asarray(uas.landing_m, dtype=float) - pos).T)
-    econ = economical_speed_mps(alpha, uas.max_speed_mps)
-    land_J = m_empty * land_d * (econ / 2.0 + alpha / econ)
-    wait_J = m * d**2 / (2.0 * T) + alpha * m * tau_lo
+    land_J = economical_leg_energy_J(land_d, m_empty, alpha, uas.max_speed_mps)
+    fly_J = straight_leg_energy_from_sq_J(d**2, T, m, 0.0)  # the kinetic part of getting there
+    wait_J = fly_J + alpha * m * tau_lo
     cost = np.where(reachable, wait_J + land_J, np.inf)
     home_d = np.hypot(*(np.asarray(uas.abort_m, dtype=float) - pos).T)
     margin = (  # on arrival at the point: waiting there drains only α·m (W)
-        energy_J - (m * d**2 / (2.0 * T) + alpha * m * T) - m * home_d * (econ / 2.0 + alpha / econ)
+        energy_J
+        - (fly_J + alpha * m * T)
+        - economical_leg_energy_J(home_d, m, alpha, uas.max_speed_mps)
         if energy_J is not None
         else np.full(T.size, np.inf)
     )
@@ -102,9 +104,8 @@ def hold_course(
     if keeps.any():
         cost = np.where(keeps, cost, np.inf)
     best = int(np.argmin(cost))
+    # T ≥ one step: a point reached within this step is reached at its end, then hovered at
     velocity = (pos[best] - np.asarray(uas_xy_m, dtype=float)) / T[best]
-    if T[best] <= step_s + 1e-9:  # there within this step: arrive, then hover
-        velocity = (pos[best] - np.asarray(uas_xy_m, dtype=float)) / step_s
     return HoldCourse(
         theta_m=float(hi[best]),
         point_m=pos[best],
