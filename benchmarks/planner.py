@@ -67,9 +67,9 @@ def rebuilt_solve(
     """The paper's way: write the model (its numbers as constants) and create the solver anew,
     solve with Ipopt from the heuristic guess; if that fails, from `previous` (z, car clock)
     shifted to now."""
-    problem = planner.build(psi_as_parameter=False)
+    problem = planner.build()
     solver = make_solver(problem, "ipopt", planner.config.max_iterations)
-    p = planner.parameters(inputs)[: problem.params.size]  # without the ψ table
+    p = planner.parameters(inputs)
     lbx, ubx, lbg, ubg = planner.bounds(False)
     bounds = dict(p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     starts = [planner.initial_guess(inputs)]

@@ -1,5 +1,6 @@
 """The compiled planner: C code from CasADi, cached by its source, the same numbers as the
-interpreted planner; and the ψ table as a parameter, so that the code depends on the grid only."""
+interpreted planner; and the route's and ψ's tables as parameters, so that the code depends on
+their sizes only."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from rdv_sumo.core.ocp import build_problem
 from rdv_sumo.core.path import LinePath, PolylinePath
 from rdv_sumo.core.planner import Compiler, PlanInputs, PlannerConfig, RendezvousPlanner
 from rdv_sumo.core.profile import TabulatedProfile
-from rdv_sumo.core.regression import PolynomialBasis, bspline_tables, make_psi
+from rdv_sumo.core.regression import PolynomialBasis, make_psi
 from rdv_sumo.core.uas import UASConfig
 
 from conftest import BASIS, PROFILE, paper_regression
@@ -108,23 +109,20 @@ def test_the_parametric_psi_spline_has_the_constant_one_s_numbers():
     for tv in np.concatenate([rng.uniform(-20.0, 320.0, 300), psi.t_grid_s[::7]]):
         for a, b in zip(f1(tv), f2(tv, psi.table), strict=True):
             assert np.array_equal(np.array(a), np.array(b)), tv
-    knots, coeffs = bspline_tables(psi._spline)
-    n = psi.t_grid_s.size
-    assert knots.size == n + 4 and coeffs.size == 2 * n
 
 
-def test_the_problem_depends_on_the_psi_grid_not_on_the_profile_s_speeds():
-    """Two cars on one route with different speed profiles on the same time grid: the same
-    CasADi problem, so the same compiled code serves both."""
-    t = np.arange(0.0, 400.0)
-    road = PolylinePath(np.array([[0.0, 0.0], [500.0, 0.0], [500.0, 400.0]]))
+def test_the_problem_depends_on_the_table_sizes_not_on_the_route_or_the_speeds():
+    """Two cars on routes of different lengths (within one table size) with different speed
+    profiles on grids of different lengths: the same CasADi problem, so the same compiled
+    code serves both."""
     sources = []
-    for scale in (0.75, 0.9):
-        psi = make_psi(BASIS, TabulatedProfile(t, scale * (8.0 + np.sin(t / 30.0))), 300.0)
-        problem = build_problem(
-            200.0, 1e-3, False, UASConfig(), road, psi, BASIS.dim, psi_as_parameter=True
-        )
+    for scale, corner, horizon in ((0.75, 400.0, 300.0), (0.9, 700.0, 420.0)):
+        t = np.arange(0.0, horizon + 100.0)
+        road = PolylinePath(np.array([[0.0, 0.0], [500.0, 0.0], [500.0, corner]]))
+        psi = make_psi(BASIS, TabulatedProfile(t, scale * (8.0 + np.sin(t / 30.0))), horizon)
+        problem = build_problem(200.0, 1e-3, False, UASConfig(), road, psi, BASIS.dim)
         gen = ca.CodeGenerator("evaluate.c", {"with_header": False})
         gen.add(problem.evaluate)
         sources.append(gen.dump())
+        assert road.table.size == 9 + 3 + 8 * 256  # (900 or 1200 m) / 5 m: 256 intervals
     assert sources[0] == sources[1]

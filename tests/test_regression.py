@@ -380,8 +380,9 @@ def test_quadrature_cumulative_ca_spline_follows_numpy(name):
     basis = BASES_FOR_PSI[name]
     prof = TabulatedProfile(SMOOTH_T, SMOOTH_V)
     table = make_psi(basis, prof, horizon_s=150.0, step_s=1.0)
-    # exact at the grid points (an interpolating spline)
-    grid = table.t_grid_s
+    # exact at the spline's grid points (an interpolating spline on half seconds: the table's
+    # own knots in between are the quadrature's, not the spline's)
+    grid = np.arange(0.0, 150.25, 0.5)
     np.testing.assert_allclose(
         _ca_values(table, grid),
         table.cumulative(grid),
@@ -396,7 +397,7 @@ def test_quadrature_cumulative_ca_spline_follows_numpy(name):
     assert np.all(np.abs(got - ref) <= 1e-3 * scale)
     if name == "poly1":
         # In θ for the paper's weights (θ̇_d = 1.1 θ̇_h): the error peaks next to the kinks of
-        # the piecewise-linear profile (Ψ is only C¹ there), at ~1.8 cm for this table.
+        # the piecewise-linear profile (Ψ is only C¹ there), at ~0.8 cm for this table.
         w = np.array([0.0, 1.1])
         assert np.max(np.abs((got - ref) @ w)) < 0.03
 

@@ -49,15 +49,15 @@ OUTPUTS = Layout(
 )
 
 
-def param_layout(dim: int, psi_table: int = 0) -> Layout:
+def param_layout(dim: int, path_table: int = 0, psi_table: int = 0) -> Layout:
     """Everything that changes between solves, for a basis of `dim` functions: the UAS
     position (m) and energy above the reserve (J), the car's measured θ₀ (m) and clock (s),
     ψ at that clock, the posterior mean and covariance (row-major), S_L and S_A (m), the car's
     measured offset from the route's centreline (m: the lane it drives in), the cost weights
     and Var[θ₀] (m²), and the factor c on the parameter variance (see `core.prediction`).
-    Last, `psi_table` numbers of Ψ (`Psi.table`; none unless built with `psi_as_parameter`):
-    the same for a whole mission, but a parameter so that the problem, and its compiled code,
-    depend on the ψ grid alone."""
+    Last, the route's numbers (`Path.table`) and Ψ's (`Psi.table`): the same for a whole
+    mission, but parameters so that the problem, and its compiled code, depend on their sizes
+    alone (`core.piecewise`), and one problem serves every route of those sizes."""
     return Layout(
         (
             ("x0", 2),
@@ -75,6 +75,7 @@ def param_layout(dim: int, psi_table: int = 0) -> Layout:
             ("w_energy", 1),
             ("var0", 1),
             ("var_scale", 1),
+            ("path_table", path_table),
             ("psi_table", psi_table),
         )
     )
@@ -116,13 +117,12 @@ def build_problem(
     dwell_time_s: float = 1.0,
     arrive_early: bool = False,
     shape: ResidualShape | None = None,
-    psi_as_parameter: bool = False,
 ) -> Problem:
     """The one place the OCP is written down.
 
-    `psi_as_parameter` reads Ψ's numbers from the parameter block "psi_table" instead of
-    writing them in as constants: the same values and derivatives, and a problem (and compiled
-    code) that depends on the ψ grid alone.
+    The route's and Ψ's numbers are read from the parameter blocks "path_table" and
+    "psi_table": the problem (and its compiled code) depends on `path` and `psi` only through
+    those blocks' sizes.
 
     `robust` adds, for each end of the confidence bound, rows that keep a rendezvous there
     within the energy and the speed limit: with `worst_case` "flyable" a recourse flight from
@@ -147,9 +147,9 @@ def build_problem(
     v = [vz[2 * i : 2 * i + 2] for i in range(N_SEG)]
     t = [tz[i] for i in range(N_SEG)]
     spread = spread or ProcessSpread()
-    params = param_layout(dim, psi.table.size if psi_as_parameter else 0)
+    params = param_layout(dim, path.table.size, psi.table.size)
     p, q = params.symbols()
-    table = q["psi_table"] if psi_as_parameter else None
+    table, road = q["psi_table"], q["path_table"]
 
     t_w = z[decision["wait"]][0] if early else 0.0
     t_r = t[0] + t[1] + t_w
@@ -162,7 +162,7 @@ def build_problem(
         + spread.var_ca(t_r)
     )
     # Meet the car, not the centreline: p(θ_R) plus the lane offset it was measured at.
-    rdv = path.position_ca(theta_r) + q["rdv_offset"]
+    rdv = path.position_ca(theta_r, road) + q["rdv_offset"]
 
     x1 = q["x0"] + v[0] * t[0]
     x2 = x1 + v[1] * t[1]
@@ -216,7 +216,7 @@ def build_problem(
         for k, sign in enumerate((-1.0, 1.0)):
             meet, t3 = rz[2 * k], rz[2 * k + 1]
             mean_m, var_m = predicted(meet)
-            end = path.position_ca(mean_m + factor(sign, meet) * ca.sqrt(var_m + 1e-9))
+            end = path.position_ca(mean_m + factor(sign, meet) * ca.sqrt(var_m + 1e-9), road)
             end = end + q["rdv_offset"]
             tau2 = meet - t[0]
             d2 = ca.sumsqr(end - x1)
@@ -237,7 +237,7 @@ def build_problem(
         sd = ca.sqrt(var + 1e-9)  # the offset keeps the derivative finite at zero variance
         g_robust = []
         for sign in (-1.0, 1.0):
-            end = path.position_ca(theta_r + factor(sign, t_r) * sd) + q["rdv_offset"]
+            end = path.position_ca(theta_r + factor(sign, t_r) * sd, road) + q["rdv_offset"]
             d2 = ca.sumsqr(end - x1)
             d3 = ca.sumsqr(q["s_land"] - end)
             e2 = straight_leg_energy_from_sq_J(d2, t[1], masses[1], alpha)

@@ -13,6 +13,8 @@ from typing import Protocol
 import casadi as ca
 import numpy as np
 
+from rdv_sumo.core.piecewise import UniformCubic, capacity_for, evaluate_ca
+
 
 class Path(Protocol):
     """A route parameterised by θ ∈ [0, length_m]."""
@@ -26,8 +28,13 @@ class Path(Protocol):
     def tangent(self, theta_m: np.ndarray | float) -> np.ndarray:
         """Unit tangent dp/dθ / ‖dp/dθ‖, shape (..., 2)."""
 
-    def position_ca(self, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
-        """p(θ) as a smooth CasADi expression (2×1)."""
+    @property
+    def table(self) -> np.ndarray:
+        """The numbers `position_ca` reads from its `table` argument (empty if none)."""
+
+    def position_ca(self, theta: ca.SX, table: ca.SX | None = None) -> ca.SX:
+        """p(θ) as a smooth CasADi expression (2×1); with `table` (a symbol of `table.size`)
+        the route's numbers are read from it, so the expression depends on its size alone."""
 
 
 @dataclass(frozen=True)
@@ -50,7 +57,11 @@ class LinePath:
         shape = np.shape(theta_m) + (2,)
         return np.broadcast_to(d / np.linalg.norm(d), shape).copy()
 
-    def position_ca(self, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
+    @property
+    def table(self) -> np.ndarray:
+        return np.zeros(0)  # a handful of constants
+
+    def position_ca(self, theta: ca.SX, table: ca.SX | None = None) -> ca.SX:
         return ca.DM(self.origin_m) + theta * ca.DM(self.direction)
 
 
@@ -60,14 +71,15 @@ class PolylinePath:
 
     numpy evaluation is exact piecewise-linear interpolation.  The CasADi form is a cubic
     B-spline through the polyline resampled every `spline_spacing_m`, so the planner sees a
-    twice-differentiable road that stays within a fraction of a metre of the polyline.
-    Outside [0, length_m] the end segments are extended linearly.
+    twice-differentiable road that stays within a fraction of a metre of the polyline; it is
+    read from `table` (`core.piecewise`), padded to a few sizes so that routes share one
+    problem shape.  Outside [0, length_m] the end segments are extended linearly.
     """
 
     points_m: np.ndarray
     spline_spacing_m: float = 5.0
     _s: np.ndarray = field(init=False, repr=False)
-    _spline: ca.Function = field(init=False, repr=False)
+    _table: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points_m, dtype=float)
@@ -81,7 +93,7 @@ class PolylinePath:
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
         object.__setattr__(self, "points_m", pts)
         object.__setattr__(self, "_s", s)
-        object.__setattr__(self, "_spline", self._build_spline())
+        object.__setattr__(self, "_table", self._build_table())
 
     @property
     def length_m(self) -> float:
@@ -124,23 +136,33 @@ class PolylinePath:
         cross = d[i, 0] * (p[1] - a[i, 1]) - d[i, 1] * (p[0] - a[i, 0])
         return float(self._s[i] + u[i] * np.sqrt(seg_len2[i])), float(np.copysign(dist[i], cross))
 
-    def _build_spline(self) -> ca.Function:
+    def _build_table(self) -> np.ndarray:
         n = max(4, int(np.ceil(self.length_m / self.spline_spacing_m)) + 1)
         grid = np.linspace(0.0, self.length_m, n)
-        xy = self.position(grid)
         # Flattened column-major values as casadi.interpolant expects for vector outputs.
-        return ca.interpolant("road", "bspline", [grid], xy.ravel(order="C"))
+        spline = ca.interpolant("road", "bspline", [grid], self.position(grid).ravel(order="C"))
+        cubic = UniformCubic.from_spline(spline, 0.0, grid[1] - grid[0], n - 1)
+        ends = [[self.length_m], self.points_m[0], self.tangent(0.0)]
+        ends += [self.points_m[-1], self.tangent(self.length_m)]
+        return np.concatenate([*ends, cubic.table(capacity_for(cubic.intervals))])
 
-    def position_ca(self, theta: ca.SX | ca.MX) -> ca.SX | ca.MX:
-        # The spline is zero outside [0, L]; extend the end segments as numpy does, so a
-        # rendezvous predicted past the end of the route stays on its line.
-        p0, p1 = ca.DM(self.points_m[0]), ca.DM(self.points_m[-1])
-        d0, d1 = (ca.DM(self.tangent(0.0)), ca.DM(self.tangent(self.length_m)))
+    @property
+    def table(self) -> np.ndarray:
+        """L, p(0) and the tangent there, p(L) and the tangent there, the spline's table."""
+        return self._table
+
+    def position_ca(self, theta: ca.SX, table: ca.SX | None = None) -> ca.SX:
+        table = ca.DM(self._table) if table is None else table
+        length, p0, d0, p1, d1 = (table[0], *(table[1 + 2 * i : 3 + 2 * i] for i in range(4)))
+        # The spline ends at [0, L]; extend the end segments as numpy does, so a rendezvous
+        # predicted past the end of the route stays on its line.
         before = p0 + d0 * theta
-        after = p1 + d1 * (theta - self.length_m)
-        return ca.if_else(
-            theta < 0, before, ca.if_else(theta > self.length_m, after, self._spline(theta))
-        )
+        after = p1 + d1 * (theta - length)
+        inside = evaluate_ca(theta, table[_ENDS:], 2)
+        return ca.if_else(theta < 0, before, ca.if_else(theta > length, after, inside))
+
+
+_ENDS = 9  # L, p(0), tangent, p(L), tangent: the numbers before the spline's in the table
 
 
 def left_normal(path: Path, theta_m: float) -> np.ndarray:

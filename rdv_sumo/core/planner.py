@@ -219,9 +219,6 @@ class RendezvousPlanner:
         self.worst_case = worst_case
         self.shape = shape
         self._variance_weight = config.variance_weight if config.variant.variance_cost else 0.0
-        # Compiled code is shared by every mission with this ψ grid when Ψ's numbers are
-        # parameters; interpreted, the constants are faster (the numbers are the same).
-        self._psi_as_parameter = compiler is not None and compiler.available
         self.problem = self.build()
         self._solver = make_solver(self.problem, config.solver, config.max_iterations)
         self._reference = (
@@ -237,8 +234,8 @@ class RendezvousPlanner:
         self._p_template[self._p_slices["s_abort"]] = uas.abort_m
         self._p_template[self._p_slices["w_var"]] = self._variance_weight
         self._p_template[self._p_slices["w_t1"]] = config.decision_time_weight
-        if self._psi_as_parameter:
-            self._p_template[self._p_slices["psi_table"]] = psi.table
+        self._p_template[self._p_slices["path_table"]] = path.table
+        self._p_template[self._p_slices["psi_table"]] = psi.table
         # The same bounds every solve: convert them to CasADi once, not on every call.
         self._bounds_dm = {
             flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}
@@ -260,12 +257,9 @@ class RendezvousPlanner:
         self._warm_time_s = 0.0
         self._warm_source = ""
 
-    def build(self, psi_as_parameter: bool | None = None) -> Problem:
-        """This planner's OCP, written down anew (the constructor's; a benchmark's rebuild).
-        `psi_as_parameter`: see `build_problem` (default: as this planner's own problem)."""
+    def build(self) -> Problem:
+        """This planner's OCP, written down anew (the constructor's; a benchmark's rebuild)."""
         c = self.config
-        if psi_as_parameter is None:
-            psi_as_parameter = self._psi_as_parameter
         return build_problem(
             c.horizon_s,
             c.abort_time_weight,
@@ -280,7 +274,6 @@ class RendezvousPlanner:
             c.dwell_time_s,
             c.variant.arrive_early,
             self.shape,
-            psi_as_parameter,
         )
 
     # -- parameters -------------------------------------------------------------------------

@@ -9,13 +9,13 @@ mission: Ψ(t) = ∫_{0}^{t} φ(θ̇_h(τ)) dτ and ψ(t₀, t_f) = Ψ(t_f) − 
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import casadi as ca
 import numpy as np
 
+from rdv_sumo.core.piecewise import UniformCubic, capacity_for, evaluate_ca
 from rdv_sumo.core.profile import (
     HistoricalProfile,
     LinearDecayProfile,
@@ -256,7 +256,9 @@ class QuadraturePsi:
 
     The profile is taken as piecewise linear between `t_grid_s` and held before and after it;
     values between knots are integrated exactly too.  The CasADi form is a cubic B-spline of
-    Ψ at the knots (Ψ is C¹, so the spline is within millimetres of the exact value).
+    Ψ at the knots (Ψ is C¹, so the spline is within millimetres of the exact value), on a
+    uniform grid (the knots' own if they are uniform) and read from `table`
+    (`core.piecewise`).
     """
 
     basis: Basis
@@ -265,10 +267,7 @@ class QuadraturePsi:
     _cum: np.ndarray = field(init=False, repr=False)
     _h: np.ndarray = field(init=False, repr=False)
     _slope: np.ndarray = field(init=False, repr=False)  # dh/dt on each grid segment
-    _spline: ca.Function = field(init=False, repr=False)
-    _knots: np.ndarray = field(init=False, repr=False)  # the spline's, from the grid alone
     _table: np.ndarray = field(init=False, repr=False)
-    _parametric: ca.Function = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t_grid_s, dtype=float)
@@ -283,24 +282,21 @@ class QuadraturePsi:
         # Re-origin so that Ψ(0) = 0 even if the grid starts before t = 0.
         cum -= self._at(np.array([0.0]), cum)
         object.__setattr__(self, "_cum", cum)
-        vals = cum.ravel(order="C")
-        spline = ca.interpolant("psi", "bspline", [t], vals)
-        object.__setattr__(self, "_spline", spline)
-        knots, coeffs = bspline_tables(spline)
-        dim = self.basis.dim
-        ends = [cum[0], cum[-1], self.basis.phi(h[0])[0], self.basis.phi(h[-1])[0]]
-        object.__setattr__(self, "_knots", knots)
-        object.__setattr__(self, "_table", np.concatenate([coeffs, *ends]))
-        x, c = ca.MX.sym("t"), ca.MX.sym("c", coeffs.size)
-        # The same spline with its coefficients an input: the same arithmetic (value and
-        # derivatives), called from SX as one node.
-        parametric = ca.Function(
-            "psi_table",
-            [x, c],
-            [ca.bspline(x, c, [knots.tolist()], [3], dim, {})],
-            {"never_inline": True, "is_diff_in": [True, False]},
-        )
-        object.__setattr__(self, "_parametric", parametric)
+        # The planner's spline of Ψ lives on a uniform grid (`core.piecewise`): this one, or,
+        # if its steps differ (a table's own knots between whole steps), one at half its
+        # typical step through the exact Ψ there (as close to Ψ near the off-grid knots, where
+        # Ψ is only C¹, as a spline with knots there: under 1 cm in θ on the tests' table).
+        d = np.diff(t)
+        if np.all(np.abs(d - d[0]) <= 1e-9 * max(1.0, abs(d[0]))):
+            grid, vals = t, cum
+        else:
+            grid = np.linspace(t[0], t[-1], int(np.ceil(2.0 * (t[-1] - t[0]) / np.median(d))) + 1)
+            vals = self._at(grid, cum)
+        spline = ca.interpolant("psi", "bspline", [grid], vals.ravel(order="C"))
+        cubic = UniformCubic.from_spline(spline, grid[0], grid[1] - grid[0], len(grid) - 1)
+        ends = [[t[0], t[-1]], cum[0], cum[-1], self.basis.phi(h[0])[0], self.basis.phi(h[-1])[0]]
+        table = np.concatenate([*ends, cubic.table(capacity_for(cubic.intervals))])
+        object.__setattr__(self, "_table", table)
 
     def _segment_integral(self, h0: np.ndarray, h1: np.ndarray, dt: np.ndarray) -> np.ndarray:
         """∫ φ over segments where h goes linearly from h0 to h1 in dt, shape (n, dim)."""
@@ -345,43 +341,19 @@ class QuadraturePsi:
 
     @property
     def table(self) -> np.ndarray:
-        """The spline's coefficients, then Ψ and φ(θ̇_h) at both ends of the grid."""
+        """The grid's ends, Ψ and φ(θ̇_h) there, then the spline's table (`core.piecewise`)."""
         return self._table
 
     def cumulative_ca(self, t: ca.SX, table: ca.SX | None = None) -> ca.SX:
-        # The spline is zero outside its grid; continue Ψ there with the held speed, as numpy does.
-        g0, g1 = float(self.t_grid_s[0]), float(self.t_grid_s[-1])
-        if table is None:
-            phi0 = ca.DM(self.basis.phi(self._h[0])[0])
-            phi1 = ca.DM(self.basis.phi(self._h[-1])[0])
-            before = ca.DM(self._cum[0]) + phi0 * (t - g0)
-            after = ca.DM(self._cum[-1]) + phi1 * (t - g1)
-            inside = self._spline(t)
-        else:
-            dim, n = self.basis.dim, self._table.size - 4 * self.basis.dim
-            cum0, cum1, phi0, phi1 = (table[n + i * dim : n + (i + 1) * dim] for i in range(4))
-            before = cum0 + phi0 * (t - g0)
-            after = cum1 + phi1 * (t - g1)
-            inside = self._parametric(t, table[:n])
+        table = ca.DM(self._table) if table is None else table
+        dim = self.basis.dim
+        g0, g1 = table[0], table[1]
+        cum0, cum1, phi0, phi1 = (table[2 + i * dim : 2 + (i + 1) * dim] for i in range(4))
+        # Outside the grid Ψ continues with the held speed, as numpy does.
+        before = cum0 + phi0 * (t - g0)
+        after = cum1 + phi1 * (t - g1)
+        inside = evaluate_ca(t, table[2 + 4 * dim :], dim)
         return ca.if_else(t < g0, before, ca.if_else(t > g1, after, inside))
-
-
-_CONSTANT = re.compile(r"static const casadi_real casadi_c\d+\[(\d+)\] = \s*\{([^}]*)\};")
-
-
-def bspline_tables(spline: ca.Function) -> tuple[np.ndarray, np.ndarray]:
-    """(knots, coefficients) of a 1-D `casadi.interpolant(..., "bspline", ...)`, exactly as it
-    evaluates them: read back from its generated C (17 significant digits: every double)."""
-    gen = ca.CodeGenerator(f"{spline.name()}.c", {"with_header": False})
-    gen.add(spline)
-    arrays = [
-        np.array([float(v) for v in body.split(",")]) for _, body in _CONSTANT.findall(gen.dump())
-    ]
-    m = spline.numel_out(0)  # a cubic spline of n coefficients per output has n + 4 knots
-    for knots, coeffs in (arrays, arrays[::-1]) if len(arrays) == 2 else ():
-        if spline.size_in(0) == (1, 1) and knots.size * m == coeffs.size + 4 * m:
-            return knots, coeffs
-    raise ValueError(f"unexpected tables in the code of {spline.name()}")
 
 
 def make_psi(
