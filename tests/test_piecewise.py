@@ -72,5 +72,11 @@ def test_a_padded_table_gives_the_same_numbers_and_depends_on_its_capacity_only(
 
 def test_capacities_are_powers_of_two_from_64():
     assert [capacity_for(n) for n in (1, 64, 65, 400, 890, 1024, 1025)] == [
-        64, 64, 128, 512, 1024, 1024, 2048
+        64,
+        64,
+        128,
+        512,
+        1024,
+        1024,
+        2048,
     ]
