@@ -67,9 +67,9 @@ def rebuilt_solve(
     """The paper's way: write the model (its numbers as constants) and create the solver anew,
     solve with Ipopt from the heuristic guess; if that fails, from `previous` (z, car clock)
     shifted to now."""
-    problem = planner.build()
+    problem = planner.build(tables_as_parameters=False)
     solver = make_solver(problem, "ipopt", planner.config.max_iterations)
-    p = planner.parameters(inputs)
+    p = planner.parameters(inputs)[: problem.params.size]  # without the tables
     lbx, ubx, lbg, ubg = planner.bounds(False)
     bounds = dict(p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     starts = [planner.initial_guess(inputs)]

@@ -126,3 +126,49 @@ def test_the_problem_depends_on_the_table_sizes_not_on_the_route_or_the_speeds()
         sources.append(gen.dump())
         assert road.table.size == 9 + 3 + 8 * 256  # (900 or 1200 m) / 5 m: 256 intervals
     assert sources[0] == sources[1]
+
+
+def _city(corner: tuple[float, float], scale: float):
+    t = np.arange(0.0, 500.0)
+    road = PolylinePath(np.array([[0.0, 0.0], [600.0, 0.0], list(corner)]))
+    profile = TabulatedProfile(t, scale * (8.0 + 2.0 * np.sin(t / 25.0)))
+    return road, make_psi(BASIS, profile, 400.0)
+
+
+def _city_problems(n: int = 8) -> list[PlanInputs]:
+    blr, _ = paper_regression(1)
+    return [
+        PlanInputs((500.0, 300.0), 7000.0 - 30.0 * k, 8.0 * k, float(k), blr.posterior)
+        for k in range(n)
+    ]
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_planner_forked_onto_another_route_plans_as_one_built_for_it(tmp_path, compiled):
+    """A fleet builds one problem per table size: forked onto another car's route and
+    profile, a planner gives exactly the plans of a planner built for that route (compiled:
+    on the same library; interpreted: on the route's own numbers)."""
+    if compiled and find_compiler() is None:
+        pytest.skip("no C compiler")
+    compiler = CachedCompiler(tmp_path) if compiled else None
+    (road_a, psi_a), (road_b, psi_b) = _city((600.0, 700.0), 1.0), _city((900.0, 700.0), 1.1)
+    uas, config = UASConfig(), PlannerConfig(kind="risk_aware")
+
+    def build(road, psi):
+        return RendezvousPlanner(config, uas, road, psi, BASIS.dim, compiler=compiler)
+
+    base, fresh = build(road_a, psi_a), build(road_b, psi_b)
+    fork = base.fork(uas, road_b, psi_b)
+    assert fork.compiled is compiled and fork.path is road_b and fork.psi is psi_b
+    if compiled:
+        assert compiler.compiled == 2  # the second planner's library came from the cache
+    fast = 0
+    for inputs in _city_problems():
+        a, b = fork.solve(inputs), fresh.solve(inputs)
+        assert a.ok and _fields(a) == _fields(b)
+        fast += a.status.startswith("sqp:")
+        assert base.solve(inputs).rendezvous_theta_m != a.rendezvous_theta_m  # not route A's
+    assert fast >= 6
+    short = PolylinePath(np.array([[0.0, 0.0], [100.0, 0.0]]))
+    with pytest.raises(ValueError, match="table of another size"):
+        base.fork(uas, short)

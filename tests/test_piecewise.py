@@ -80,3 +80,21 @@ def test_capacities_are_powers_of_two_from_64():
         1024,
         2048,
     ]
+
+
+def test_written_in_or_read_from_a_parameter_the_numbers_are_the_same():
+    """The interpreter's form (the numbers inside the lookup) and the compiled code's (the
+    numbers a parameter): the same arithmetic, so the same value and derivatives, bit for
+    bit."""
+    spline, x = _spline()
+    cubic = UniformCubic.from_spline(spline, x[0], x[1] - x[0], len(x) - 1)
+    table = cubic.table(capacity_for(cubic.intervals))
+    xs, sym = ca.SX.sym("x"), ca.SX.sym("table", table.size)
+    forms = []
+    for source in (table, sym):
+        f = evaluate_ca(xs, source, 2)
+        d1 = ca.jacobian(f, xs)
+        forms.append(ca.Function("f", [xs, sym], [f, d1, ca.jacobian(d1, xs)]))
+    for v in np.linspace(x[0] - 3.0, x[-1] + 3.0, 257):
+        for a, b in zip(forms[0](v, table), forms[1](v, table), strict=True):
+            assert np.array_equal(np.array(a), np.array(b)), v

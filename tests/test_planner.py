@@ -370,11 +370,11 @@ def test_a_solver_that_fails_on_a_feasible_problem_is_called_a_solver_failure(mo
     blr, _ = warm_regression(0)
     planner = make_planner()
 
-    def broken(**kwargs):
+    def broken(*args, **kwargs):
         raise RuntimeError("qpsol failed")  # as CasADi raises from deep inside
 
-    monkeypatch.setattr(planner, "_reference", broken)
-    monkeypatch.setattr(planner, "_solver", broken)
+    monkeypatch.setattr(planner._interp, "solver", lambda name: broken)
+    monkeypatch.setattr(planner, "_solve_sqp", broken)
     # phase 1's point would still be flown (next test); here it fails its check too
     monkeypatch.setattr(planner, "_from_feasible_point", lambda *a: None)
     plan = planner.solve(first_inputs(blr))
@@ -388,11 +388,11 @@ def test_when_every_solver_fails_the_phase_one_point_is_the_plan(monkeypatch):
     blr, _ = warm_regression(0)
     planner = make_planner()
 
-    def broken(**kwargs):
+    def broken(*args, **kwargs):
         raise RuntimeError("qpsol failed")
 
-    monkeypatch.setattr(planner, "_reference", broken)
-    monkeypatch.setattr(planner, "_solver", broken)
+    monkeypatch.setattr(planner._interp, "solver", lambda name: broken)
+    monkeypatch.setattr(planner, "_solve_sqp", broken)
     inputs = first_inputs(blr)
     plan = planner.solve(inputs)
     assert plan.ok and plan.status.startswith("phase-1 point, feasible, not optimal"), plan.status

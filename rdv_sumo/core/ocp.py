@@ -117,12 +117,14 @@ def build_problem(
     dwell_time_s: float = 1.0,
     arrive_early: bool = False,
     shape: ResidualShape | None = None,
+    tables_as_parameters: bool = True,
 ) -> Problem:
     """The one place the OCP is written down.
 
     The route's and Ψ's numbers are read from the parameter blocks "path_table" and
     "psi_table": the problem (and its compiled code) depends on `path` and `psi` only through
-    those blocks' sizes.
+    those blocks' sizes.  With `tables_as_parameters` False they are written in instead (the
+    same numbers and arithmetic, no table blocks: what CasADi's interpreter runs fastest).
 
     `robust` adds, for each end of the confidence bound, rows that keep a rendezvous there
     within the energy and the speed limit: with `worst_case` "flyable" a recourse flight from
@@ -147,9 +149,12 @@ def build_problem(
     v = [vz[2 * i : 2 * i + 2] for i in range(N_SEG)]
     t = [tz[i] for i in range(N_SEG)]
     spread = spread or ProcessSpread()
-    params = param_layout(dim, path.table.size, psi.table.size)
+    if tables_as_parameters:
+        params = param_layout(dim, path.table.size, psi.table.size)
+    else:
+        params = param_layout(dim)
     p, q = params.symbols()
-    table, road = q["psi_table"], q["path_table"]
+    table, road = (q["psi_table"], q["path_table"]) if tables_as_parameters else (None, None)
 
     t_w = z[decision["wait"]][0] if early else 0.0
     t_r = t[0] + t[1] + t_w

@@ -34,7 +34,8 @@ class Path(Protocol):
 
     def position_ca(self, theta: ca.SX, table: ca.SX | None = None) -> ca.SX:
         """p(θ) as a smooth CasADi expression (2×1); with `table` (a symbol of `table.size`)
-        the route's numbers are read from it, so the expression depends on its size alone."""
+        the route's numbers are read from it, so the expression depends on its size alone;
+        without, they are written in (the same arithmetic)."""
 
 
 @dataclass(frozen=True)
@@ -152,8 +153,14 @@ class PolylinePath:
         return self._table
 
     def position_ca(self, theta: ca.SX, table: ca.SX | None = None) -> ca.SX:
-        table = ca.DM(self._table) if table is None else table
-        length, p0, d0, p1, d1 = (table[0], *(table[1 + 2 * i : 3 + 2 * i] for i in range(4)))
+        if table is None:  # the numbers written in (`core.piecewise.evaluate_ca`)
+            table = self._table
+            length, p0, d0, p1, d1 = (
+                float(table[0]),
+                *(ca.DM(table[1 + 2 * i : 3 + 2 * i]) for i in range(4)),
+            )
+        else:
+            length, p0, d0, p1, d1 = (table[0], *(table[1 + 2 * i : 3 + 2 * i] for i in range(4)))
         # The spline ends at [0, L]; extend the end segments as numpy does, so a rendezvous
         # predicted past the end of the route stays on its line.
         before = p0 + d0 * theta

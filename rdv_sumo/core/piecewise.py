@@ -90,19 +90,38 @@ class UniformCubic:
         return c[..., 0, :] + s * (c[..., 1, :] + s * (c[..., 2, :] + s * c[..., 3, :]))
 
 
-def evaluate_ca(x: ca.SX, table: ca.SX, width: int) -> ca.SX:
-    """f(x) (a `width` column) from a `UniformCubic.table` held in the symbol `table`.
+def evaluate_ca(x: ca.SX, table: ca.SX | np.ndarray, width: int) -> ca.SX:
+    """f(x) (a `width` column) from a `UniformCubic.table`: held in the symbol `table` (the
+    parameter form, whose code depends on the table's size alone), or its numbers (written in
+    as constants: the same arithmetic, for CasADi's interpreter, which would otherwise spend
+    one instruction per number of a parameter table on every evaluation).
 
     Outside the grid the end intervals' cubics continue; callers that want another extension
     choose it with `if_else`.  The interval index is piecewise constant: it carries no
     derivative, so the solver's derivatives are the cubic's own."""
-    capacity = (table.numel() - _HEAD) // (4 * width)
-    start, step, intervals = table[0], table[1], table[2]
+    if isinstance(table, np.ndarray):
+        start, step, intervals = (float(v) for v in table[:_HEAD])
+        capacity = (table.size - _HEAD) // (4 * width)
+        lookup = _constant_lookup(table[_HEAD:], capacity, width)
+    else:
+        start, step, intervals = table[0], table[1], table[2]
+        capacity = (table.numel() - _HEAD) // (4 * width)
+        lookup = _lookup(capacity, width)
     k = ca.fmin(ca.fmax(ca.floor((x - start) / step), 0.0), intervals - 1.0)
     s = x - (start + (k + 0.5) * step)
-    c = _lookup(capacity, width)(k, table[_HEAD:])
+    c = lookup(k) if isinstance(table, np.ndarray) else lookup(k, table[_HEAD:])
     c0, c1, c2, c3 = (c[i * width : (i + 1) * width] for i in range(4))
     return c0 + s * (c1 + s * (c2 + s * c3))
+
+
+def _constant_lookup(coeffs: np.ndarray, capacity: int, width: int) -> ca.Function:
+    """`_lookup` with the coefficients inside: k ↦ interval k's 4·width numbers."""
+    grid = np.arange(capacity, dtype=float).tolist()
+    lut = ca.interpolant(
+        "cubic_lut", "linear", [grid], np.asarray(coeffs, dtype=float), {"lookup_mode": ["exact"]}
+    )
+    k = ca.MX.sym("k")
+    return ca.Function("cubic_table", [k], [lut(k)], ["k"], ["coeffs"], {"never_inline": True})
 
 
 @cache

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Literal, Protocol
 
@@ -26,6 +27,7 @@ from rdv_sumo.core.ocp import (
     build_feasibility,
     build_problem,
     make_solver,
+    param_layout,
 )
 from rdv_sumo.core.path import Path
 from rdv_sumo.core.prediction import Prediction
@@ -188,6 +190,39 @@ class Plan:
         return float(self.energies_J[:3].sum())
 
 
+class _Interpreted:
+    """A problem with the route's and Ψ's numbers written in (`build_problem`'s
+    tables_as_parameters=False) and the solvers CasADi's interpreter runs on it, each made at
+    its first use: the parametric problem's arithmetic, but an evaluation that reads only the
+    table entries it uses (a parameter table costs the interpreter an instruction per number
+    on every evaluation).  Its parameters are the parametric problem's without the tables."""
+
+    def __init__(self, build: Callable[[], Problem], config: PlannerConfig) -> None:
+        self._build = build
+        self._problem: Problem | None = None
+        self._config = config
+        self._solvers: dict[str, ca.Function] = {}
+        self._feasibility: Feasibility | None = None
+
+    @property
+    def problem(self) -> Problem:
+        if self._problem is None:
+            self._problem = self._build()
+        return self._problem
+
+    def solver(self, name: str) -> ca.Function:
+        """`make_solver`'s "sqp", "ipopt" or "ipopt_warm" on this problem."""
+        if name not in self._solvers:
+            self._solvers[name] = make_solver(self.problem, name, self._config.max_iterations)
+        return self._solvers[name]
+
+    def feasibility(self) -> Feasibility:
+        """Phase 1 of this problem."""
+        if self._feasibility is None:
+            self._feasibility = build_feasibility(self.problem)
+        return self._feasibility
+
+
 class RendezvousPlanner:
     """Builds the OCP once; `solve()` warm-starts from the previous solution."""
 
@@ -219,46 +254,55 @@ class RendezvousPlanner:
         self.worst_case = worst_case
         self.shape = shape
         self._variance_weight = config.variance_weight if config.variant.variance_cost else 0.0
-        self.problem = self.build()
-        self._solver = make_solver(self.problem, config.solver, config.max_iterations)
-        self._reference = (
-            self._solver
-            if config.solver == "ipopt"
-            else make_solver(self.problem, "ipopt", config.max_iterations)
-        )
-        self._bounds = {flag: self._make_bounds(flag) for flag in (False, True)}
-        params = self.problem.params
-        self._p_slices = {name: params[name] for name in params.names}
-        self._p_template = np.zeros(params.size)
+        layout = param_layout(basis_dim, path.table.size, psi.table.size)
+        self._n_head = param_layout(basis_dim).size  # p without the tables: the blocks first
+        self._p_slices = {name: layout[name] for name in layout.names}
+        self._p_template = np.zeros(layout.size)
         self._p_template[self._p_slices["s_land"]] = uas.landing_m
         self._p_template[self._p_slices["s_abort"]] = uas.abort_m
         self._p_template[self._p_slices["w_var"]] = self._variance_weight
         self._p_template[self._p_slices["w_t1"]] = config.decision_time_weight
         self._p_template[self._p_slices["path_table"]] = path.table
         self._p_template[self._p_slices["psi_table"]] = psi.table
+        # The problem with this route's numbers written in, built at its first use; forks on
+        # the same route share it.
+        self._interp = _Interpreted(lambda: self.build(tables_as_parameters=False), config)
+        # The fast path: the SQP and the plan's outputs on fixed buffers, compiled (on the
+        # problem with the tables as parameters, so one library serves every route of its
+        # table sizes) if possible, else interpreted on the problem with the numbers in it.
+        fast = evaluate = None
+        if compiler is not None and compiler.available and config.solver == "sqp":
+            self.problem = self.build()
+            fast = compiler.sqp_solver(self._fused_sqp(make_solver(self.problem, "sqp")))
+            evaluate = compiler.function(self.problem.evaluate) if fast is not None else None
+        self.compiled = fast is not None and evaluate is not None  # the call gives OUTPUTS too
+        if self.compiled:
+            self._sqp_buffer = _Buffered(fast)
+            self._evaluate = _Buffered(evaluate)
+        else:
+            self._use_interpreted_fast_path()
+        self._sqp_buffer.inputs[1][:] = self._p_template[: self._sqp_buffer.inputs[1].size]
+        self._bounds = {flag: self._make_bounds(flag) for flag in (False, True)}
         # The same bounds every solve: convert them to CasADi once, not on every call.
         self._bounds_dm = {
             flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}
             for flag, b in self._bounds.items()
         }
-        # The fast path: the SQP and the plan's outputs on fixed buffers, compiled if possible.
-        fast = (
-            compiler.sqp_solver(self._fused_sqp()) if compiler and config.solver == "sqp" else None
-        )
-        self.compiled = fast is not None  # then the call also gives the plan's OUTPUTS
-        self._sqp_buffer = _Buffered(fast if fast is not None else self._solver)
-        evaluate = compiler.function(self.problem.evaluate) if compiler else None
-        self._evaluate = _Buffered(evaluate if evaluate is not None else self.problem.evaluate)
         self._buffer_bounds: bool | None = None  # which bounds the SQP buffers hold
-        self._feasibility: Feasibility | None = None  # phase 1, built at the first failure
-        self._ipopt_warm: ca.Function | None = None  # Ipopt from a solution, built at first use
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._warm_committed = False
         self._warm_time_s = 0.0
         self._warm_source = ""
 
-    def build(self) -> Problem:
-        """This planner's OCP, written down anew (the constructor's; a benchmark's rebuild)."""
+    def _use_interpreted_fast_path(self) -> None:
+        interp = self._interp
+        self.problem = interp.problem
+        self._sqp_buffer = _Buffered(interp.solver(self.config.solver))
+        self._evaluate = _Buffered(interp.problem.evaluate)
+
+    def build(self, tables_as_parameters: bool = True) -> Problem:
+        """This planner's OCP, written down anew (the constructor's; a benchmark's rebuild);
+        `tables_as_parameters`: see `build_problem`."""
         c = self.config
         return build_problem(
             c.horizon_s,
@@ -274,14 +318,18 @@ class RendezvousPlanner:
             c.dwell_time_s,
             c.variant.arrive_early,
             self.shape,
+            tables_as_parameters,
         )
 
     # -- parameters -------------------------------------------------------------------------
-    def parameters(self, inputs: PlanInputs) -> np.ndarray:
+    def parameters(self, inputs: PlanInputs, out: np.ndarray | None = None) -> np.ndarray:
         """The parameter vector p of the OCP for these inputs (`param_layout`'s blocks; those
-        that never change between solves are filled once, in `_p_template`)."""
+        that never change between solves are filled once, in `_p_template`).  With `out` (an
+        array already holding the template) only the blocks that change are written, in
+        place: the tables are most of p."""
         post, sl = inputs.posterior, self._p_slices
-        p = self._p_template.copy()
+        p = self._p_template.copy() if out is None else out
+        p[sl["w_energy"]] = self._p_template[sl["w_energy"]]
         p[sl["x0"]] = inputs.uas_xy_m
         p[sl["e_avail"]] = inputs.energy_available_J
         p[sl["theta0"]] = inputs.theta0_m
@@ -390,7 +438,8 @@ class RendezvousPlanner:
         the same point; then Ipopt from the heuristic guess.  The first feasible one is taken;
         if none is, the returned plan has ok=False and the caller must not fly it.
         """
-        p = self.parameters(inputs)
+        # Written in place into the fast solver's own parameter buffer; every attempt reads it.
+        p = self.parameters(inputs, out=self._sqp_buffer.inputs[1])
         if committed:  # after the decision: the meeting's energy weighs too
             p[self._p_slices["w_energy"]] = self.config.commit_energy_weight
         have_warm = warm and self._warm is not None and self._warm_committed == committed
@@ -425,8 +474,8 @@ class RendezvousPlanner:
                 if name == "sqp":
                     z, g, lam_x, lam_g, stats, out = self._solve_sqp(p, committed, start)
                 else:
-                    solver = self._warm_ipopt() if name == "ipopt_warm" else self._reference
-                    sol = solver(p=p, **self._bounds_dm[committed], **start)
+                    solver = self._interp.solver(name)
+                    sol = solver(p=p[: self._n_head], **self._bounds_dm[committed], **start)
                     stats = solver.stats()
                     z, g = sol["x"].full().ravel(), sol["g"].full().ravel()
                     lam_x, lam_g = sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel()
@@ -461,13 +510,12 @@ class RendezvousPlanner:
         that point fails the check is it a solver failure; the plan's status says which.
         """
         t_start = time.perf_counter()
-        if self._feasibility is None:
-            self._feasibility = build_feasibility(self.problem)
+        feasibility = self._interp.feasibility()
         starts = [a[1]["x0"] for a in attempts if a[1] is not None][:1]  # the warm start
         starts += [self.initial_guess(inputs, committed, f) for f in (0.6, 0.3)]
         b = self._bounds[committed]
         found = [
-            self._feasibility.violation(np.asarray(z0, dtype=float).ravel(), p, *b[:4])
+            feasibility.violation(np.asarray(z0, dtype=float).ravel(), p[: self._n_head], *b[:4])
             for z0 in starts
         ]
         # The verdict reads the rows at the points phase 1 reached; the rescue starts from the
@@ -513,8 +561,9 @@ class RendezvousPlanner:
         """Ipopt from a phase-1 point, else that point itself: the first that passes every row
         (None when neither does).  Kept as the next warm start."""
         try:
-            sol = self._reference(p=p, **self._bounds_dm[committed], x0=z)
-            stats = self._reference.stats()
+            reference = self._interp.solver("ipopt")
+            sol = reference(p=p[: self._n_head], **self._bounds_dm[committed], x0=z)
+            stats = reference.stats()
             z_opt, g_opt = sol["x"].full().ravel(), sol["g"].full().ravel()
             plan = self._plan_from("ipopt", z_opt, g_opt, stats, 0.0, committed, p)
             if plan.ok:
@@ -524,7 +573,7 @@ class RendezvousPlanner:
         except RuntimeError:
             pass
         # The point itself, checked row by row like any solver's answer.
-        g = self.problem.constraints(z, p).full().ravel()
+        g = self._interp.problem.constraints(z, p[: self._n_head]).full().ravel()
         plan = self._plan_from("phase1", z, g, {"success": True}, 0.0, committed, p)
         if not plan.ok:
             return None
@@ -546,16 +595,14 @@ class RendezvousPlanner:
         self._warm_time_s = inputs.car_time_s
         self._warm_source = source
 
-    def _warm_ipopt(self) -> ca.Function:
-        """Ipopt warm-started from the last solution and its multipliers (built at first use)."""
-        if self._ipopt_warm is None:
-            self._ipopt_warm = make_solver(self.problem, "ipopt_warm", self.config.max_iterations)
-        return self._ipopt_warm
-
-    def fork(self, uas: UASConfig) -> RendezvousPlanner:
+    def fork(
+        self, uas: UASConfig, path: Path | None = None, psi: Psi | None = None
+    ) -> RendezvousPlanner:
         """This planner for another drone of the same type (another start, landing and abort
-        site) on the same route: the built problem and solvers are shared; the parameters
-        that hold the sites, the buffers the solvers run on and the warm start are its own."""
+        site), on another route and profile if given (`path`, `psi`) whose tables have this
+        problem's sizes (`core.piecewise`): the built problem and solvers are shared; the
+        parameters that hold the sites and tables, the buffers the solvers run on and the warm
+        start are its own."""
         sites = ("start_m", "landing_m", "abort_m")
         if replace(uas, **dict.fromkeys(sites, (0.0, 0.0))) != replace(
             self.uas, **dict.fromkeys(sites, (0.0, 0.0))
@@ -566,9 +613,27 @@ class RendezvousPlanner:
         fork._p_template = self._p_template.copy()
         fork._p_template[self._p_slices["s_land"]] = uas.landing_m
         fork._p_template[self._p_slices["s_abort"]] = uas.abort_m
+        moved = False
+        for name, new in (("path", path), ("psi", psi)):
+            if new is None or new is getattr(self, name):
+                continue
+            block = self._p_slices[f"{name}_table"]
+            if new.table.size != block.stop - block.start:
+                raise ValueError(f"this problem holds a {name} table of another size")
+            if new.table.size == 0:
+                raise ValueError(f"this problem has its {name} written in as constants")
+            setattr(fork, name, new)
+            fork._p_template[block] = new.table
+            moved = True
+        if moved:  # its own numbers written in, at their first use
+            fork._interp = _Interpreted(lambda: fork.build(tables_as_parameters=False), self.config)
         # Buffers of its own: a buffer's bounds are tracked per planner (`_buffer_bounds`).
-        fork._sqp_buffer = _Buffered(self._sqp_buffer.function)
-        fork._evaluate = _Buffered(self._evaluate.function)
+        if moved and not self.compiled:
+            fork._use_interpreted_fast_path()
+        else:
+            fork._sqp_buffer = _Buffered(self._sqp_buffer.function)
+            fork._evaluate = _Buffered(self._evaluate.function)
+        fork._sqp_buffer.inputs[1][:] = fork._p_template[: fork._sqp_buffer.inputs[1].size]
         fork._buffer_bounds = None
         fork.reset()
         return fork
@@ -592,9 +657,9 @@ class RendezvousPlanner:
                 z[j] = max(z[j] - elapsed_s, self.config.dwell_time_s)
         return z
 
-    def _fused_sqp(self) -> ca.Function:
-        """The SQP and the plan's OUTPUTS at its solution as one function (compiled as one)."""
-        s = self._solver
+    def _fused_sqp(self, s: ca.Function) -> ca.Function:
+        """The SQP `s` and the plan's OUTPUTS at its solution as one function (compiled as
+        one)."""
         args = [ca.MX.sym(s.name_in(i), s.sparsity_in(i)) for i in range(s.n_in())]
         res = s.call(args)
         outputs = self.problem.evaluate(res[0], args[1])
@@ -612,7 +677,8 @@ class RendezvousPlanner:
                 buf[:] = value
             self._buffer_bounds = committed
         x0[:] = start["x0"]
-        p_in[:] = p
+        if p is not p_in:
+            p_in[:] = p
         lam_x0[:] = start.get("lam_x0", 0.0)
         lam_g0[:] = start.get("lam_g0", 0.0)
         fast()
@@ -633,7 +699,7 @@ class RendezvousPlanner:
         """The OCP's `OUTPUTS` at (z, p), stacked (a fresh array)."""
         ev = self._evaluate
         ev.inputs[0][:] = z
-        ev.inputs[1][:] = p
+        ev.inputs[1][:] = p[: ev.inputs[1].size]
         ev()
         return ev.outputs[0].copy()
 

@@ -205,7 +205,8 @@ class Psi(Protocol):
     def cumulative_ca(self, t: ca.SX, table: ca.SX | None = None) -> ca.SX:
         """Ψ(t) as a smooth CasADi column, for the planner; with `table` (a symbol of
         `table.size`), the numbers of the profile are read from it instead of being
-        constants, so the expression depends on the grid alone."""
+        constants (the same arithmetic), so the expression depends on the table's size
+        alone."""
 
     @property
     def table(self) -> np.ndarray:
@@ -345,10 +346,15 @@ class QuadraturePsi:
         return self._table
 
     def cumulative_ca(self, t: ca.SX, table: ca.SX | None = None) -> ca.SX:
-        table = ca.DM(self._table) if table is None else table
         dim = self.basis.dim
-        g0, g1 = table[0], table[1]
-        cum0, cum1, phi0, phi1 = (table[2 + i * dim : 2 + (i + 1) * dim] for i in range(4))
+        if table is None:  # the numbers written in (`core.piecewise.evaluate_ca`)
+            table = self._table
+            g0, g1 = float(table[0]), float(table[1])
+            ends = [ca.DM(table[2 + i * dim : 2 + (i + 1) * dim]) for i in range(4)]
+        else:
+            g0, g1 = table[0], table[1]
+            ends = [table[2 + i * dim : 2 + (i + 1) * dim] for i in range(4)]
+        cum0, cum1, phi0, phi1 = ends
         # Outside the grid Ψ continues with the held speed, as numpy does.
         before = cum0 + phi0 * (t - g0)
         after = cum1 + phi1 * (t - g1)
