@@ -2,7 +2,12 @@
 paper's code does), over the same sequences of problems recorded from missions on the paper's
 road and on Berlin-Adlershof (SUMO).
 
-Both are timed side by side in one run, problem by problem, so machine noise hits both alike.
+Both are timed side by side in one run, mission by mission: the warm planner solves the
+mission's sequence of problems, as it does in flight, then the rebuilt baseline solves the same
+sequence, so machine noise hits both alike.  Timed problem by problem instead (a rebuild
+between two warm solves: `ratio_interleaved`), every warm solve starts with its code and data
+evicted from the caches by a 20–90 ms rebuild, a cost of the benchmark, not of the planner:
+about 0.4 ms on Berlin, three times the solve itself.  Both are reported.
 The rebuilt baseline writes the model and creates an Ipopt solver anew (the same options,
 interpreted, never compiled) and solves from the heuristic guess; where Ipopt fails from there
 it retries from its own previous solution, as any receding-horizon loop would.  The compile
@@ -106,10 +111,45 @@ def compile_time_s(planner: RendezvousPlanner) -> float:
         return compiler.compile_s
 
 
+def _solve_all(planner: RendezvousPlanner, problems: list[PlanInputs], interleave: bool):
+    """Warm and rebuilt solves of `problems`, timed (ms): both sequences in turn, or (with
+    `interleave`) a rebuilt solve after each warm one."""
+    planner.reset()
+    warm: list[tuple[Plan, float]] = []
+    cold: list[tuple[Plan, float]] = []
+    previous: tuple[np.ndarray, float] | None = None
+
+    def one_warm(inputs: PlanInputs) -> None:
+        t0 = time.perf_counter()
+        plan = planner.solve(inputs)
+        warm.append((plan, (time.perf_counter() - t0) * 1e3))
+
+    def one_cold(inputs: PlanInputs) -> None:
+        nonlocal previous
+        t0 = time.perf_counter()
+        plan = rebuilt_solve(planner, inputs, previous)
+        cold.append((plan, (time.perf_counter() - t0) * 1e3))
+        if plan.ok:
+            previous = (plan.decision_z, inputs.car_time_s)
+
+    if interleave:
+        for inputs in problems:
+            one_warm(inputs)
+            one_cold(inputs)
+    else:
+        for inputs in problems:
+            one_warm(inputs)
+        for inputs in problems:
+            one_cold(inputs)
+    return warm, cold
+
+
 def run_group(scenarios: tuple[str, ...], seeds: int) -> dict:
     """Warm and rebuilt solves over the problems of `seeds` missions of each scenario."""
     warm_ms: list[float] = []
     rebuild_ms: list[float] = []
+    interleaved_warm_ms: list[float] = []
+    interleaved_rebuild_ms: list[float] = []
     fast_path = same_decision = total = 0
     objective_gap: list[float] = []
     compiled, compile_s = True, []
@@ -120,27 +160,23 @@ def run_group(scenarios: tuple[str, ...], seeds: int) -> dict:
             compiled &= planner.compiled
             if seed == 0:
                 compile_s.append(compile_time_s(planner))
-            planner.reset()
             eps = planner.config.decision_time_s
-            previous: tuple[np.ndarray, float] | None = None
-            for inputs in problems:
-                t0 = time.perf_counter()
-                warm = planner.solve(inputs)
-                warm_ms.append((time.perf_counter() - t0) * 1e3)
-                t0 = time.perf_counter()
-                cold = rebuilt_solve(planner, inputs, previous)
-                rebuild_ms.append((time.perf_counter() - t0) * 1e3)
-                if cold.ok:
-                    previous = (cold.decision_z, inputs.car_time_s)
+            warm, cold = _solve_all(planner, problems, interleave=False)
+            warm_ms += [ms for _, ms in warm]
+            rebuild_ms += [ms for _, ms in cold]
+            for (w, _), (c, _) in zip(warm, cold, strict=True):
                 total += 1
-                fast_path += warm.status.startswith("sqp:")
-                if warm.ok and cold.ok:
+                fast_path += w.status.startswith("sqp:")
+                if w.ok and c.ok:
                     objective_gap.append(
-                        abs(warm.objective - cold.objective) / max(1.0, abs(cold.objective))
+                        abs(w.objective - c.objective) / max(1.0, abs(c.objective))
                     )
-                same_decision += (warm.ok == cold.ok) and (
-                    not warm.ok or (warm.decision_time_s <= eps) == (cold.decision_time_s <= eps)
+                same_decision += (w.ok == c.ok) and (
+                    not w.ok or (w.decision_time_s <= eps) == (c.decision_time_s <= eps)
                 )
+            warm, cold = _solve_all(planner, problems, interleave=True)
+            interleaved_warm_ms += [ms for _, ms in warm]
+            interleaved_rebuild_ms += [ms for _, ms in cold]
     warm_med, rebuild_med = statistics.median(warm_ms), statistics.median(rebuild_ms)
     return {
         "problems": total,
@@ -151,6 +187,10 @@ def run_group(scenarios: tuple[str, ...], seeds: int) -> dict:
         "warm_p90_ms": round(float(np.percentile(warm_ms, 90)), 4),
         "rebuild_median_ms": round(rebuild_med, 4),
         "ratio": round(rebuild_med / warm_med, 2),
+        "warm_median_ms_interleaved": round(statistics.median(interleaved_warm_ms), 4),
+        "ratio_interleaved": round(
+            statistics.median(interleaved_rebuild_ms) / statistics.median(interleaved_warm_ms), 2
+        ),
         "warm_fast_path_share": round(fast_path / total, 3),
         "identical_decisions": same_decision,
         "max_relative_objective_gap": float(f"{max(objective_gap):.3g}") if objective_gap else None,
@@ -169,7 +209,9 @@ def main() -> None:
             f"{r['warm_median_ms']:.3f} ms, p90 {r['warm_p90_ms']:.3f} ms, fast path on "
             f"{100 * r['warm_fast_path_share']:.0f} %; rebuilt every solve: median "
             f"{r['rebuild_median_ms']:.3f} ms; ratio {r['ratio']:.1f}x; decisions identical on "
-            f"{r['identical_decisions']}/{r['problems']}; compile {r['compile_s']:.2f} s"
+            f"{r['identical_decisions']}/{r['problems']}; compile {r['compile_s']:.2f} s; "
+            f"interleaved (a rebuild between two warm solves): warm median "
+            f"{r['warm_median_ms_interleaved']:.3f} ms, ratio {r['ratio_interleaved']:.1f}x"
         )
     problems = sum(r["problems"] for r in groups.values())
     figures = {
@@ -177,6 +219,8 @@ def main() -> None:
         "ratio": min(r["ratio"] for r in groups.values()),
         "ratio_paper": groups["paper"]["ratio"],
         "ratio_berlin": groups["berlin"]["ratio"],
+        "ratio_interleaved_paper": groups["paper"]["ratio_interleaved"],
+        "ratio_interleaved_berlin": groups["berlin"]["ratio_interleaved"],
         "warm_median_ms": max(r["warm_median_ms"] for r in groups.values()),
         "warm_median_ms_paper": groups["paper"]["warm_median_ms"],
         "warm_median_ms_berlin": groups["berlin"]["warm_median_ms"],
