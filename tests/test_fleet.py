@@ -73,6 +73,8 @@ def test_a_fleet_run_writes_every_file_and_delivers(fleet_run):
     assert (done["energy_J"] > 0).all() and done["car"].str.startswith("ride_").all()
     assert done["dispatch"].str.startswith("cheapest acceptable plan").all()
     assert s["deliveries_per_hour"] == pytest.approx(s["delivered"] * 3600 / s["duration_s"])
+    # one planner built per size of the route and ψ tables, forked onto every other route
+    assert 1 <= s["planner_builds"] <= 3 < orders["car"].nunique()
 
 
 @pytest.mark.sumo

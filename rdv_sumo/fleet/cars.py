@@ -1,7 +1,7 @@
 """What the fleet knows about each ride-share car: one belief (regression) per car, learned once
-per step and shared by every drone that targets it, and one built planner per route (the
-CasADi problem depends on the route and its ψ only), from which each drone's mission gets its
-own warm copy."""
+per step and shared by every drone that targets it, and one built planner per size of the
+route's and ψ's tables (the CasADi problem depends on those sizes only), forked onto each route,
+from which each drone's mission gets its own warm copy."""
 
 from __future__ import annotations
 
@@ -74,7 +74,8 @@ class CarModels:
         self.spread = spread
         self.models: dict[str, CarModel] = {}
         self._profiles: dict[int, HistoricalProfile] = {}
-        self._planners: dict[int, RendezvousPlanner] = {}  # route index → built planner
+        self._planners: dict[int, RendezvousPlanner] = {}  # route index → its planner
+        self._by_shape: dict[tuple[int, int], RendezvousPlanner] = {}  # table sizes → built
         self.build_times_s: list[float] = []
 
     def observe(self, observations: dict[str, Observation]) -> None:
@@ -105,22 +106,31 @@ class CarModels:
         return CarModel(car, belief, profile)
 
     def planner(self, car_id: str, uas: UASConfig) -> RendezvousPlanner:
-        """A warm-startable planner for a drone (`uas`) on this car's route: the route's built
-        planner (built at the first call for the route, timed) forked for the drone."""
+        """A warm-startable planner for a drone (`uas`) on this car's route: the route's
+        planner forked for the drone.  A route's planner is the one built for its table sizes
+        (`core.piecewise`), forked onto the route (built, and timed, only for a new size or a
+        route whose numbers are written into the problem)."""
         model = self.models[car_id]
         route = model.car.route_index
-        built = self._planners.get(route)
-        if built is None:
-            t0 = time.perf_counter()
+        on_route = self._planners.get(route)
+        if on_route is None:
             psi = make_mission_psi(self.scenario, model.profile, warmup_s=_PSI_CAR_TIME_S)
-            built = make_planner(
-                self.scenario,
-                self.uas,
-                model.car.path,
-                psi,
-                self.spread,
-                shape_for_mission(self.scenario, self.world.base),
-            )
-            self._planners[route] = built
-            self.build_times_s.append(time.perf_counter() - t0)
-        return fork_planner(built, uas)
+            path = model.car.path
+            shape = (path.table.size, psi.table.size)
+            base = self._by_shape.get(shape) if 0 not in shape else None
+            if base is not None:
+                on_route = base.fork(base.uas, path, psi)
+            else:
+                t0 = time.perf_counter()
+                on_route = make_planner(
+                    self.scenario,
+                    self.uas,
+                    path,
+                    psi,
+                    self.spread,
+                    shape_for_mission(self.scenario, self.world.base),
+                )
+                self.build_times_s.append(time.perf_counter() - t0)
+                self._by_shape.setdefault(shape, on_route)
+            self._planners[route] = on_route
+        return fork_planner(on_route, uas)
