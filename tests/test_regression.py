@@ -512,3 +512,19 @@ def test_blr_rejects_mismatched_prior_and_bad_noise():
     blr = BayesianLinearRegression(basis, Posterior(np.zeros(2), np.eye(2), 0), 1.0)
     with pytest.raises(ValueError):
         blr.update_many(np.array([1.0, 2.0]), np.array([1.0]))  # lengths differ
+
+
+@pytest.mark.parametrize("name", list(BASES_FOR_PSI))
+def test_psi_read_from_its_lattice_is_the_computed_psi_bit_for_bit(name):
+    """Times on the 0.5 s lattice are read from a table made by the same vectorised
+    arithmetic: the same numbers as computing them, mixed with times off it or not."""
+    rng = np.random.default_rng(7)
+    t_tab = np.arange(0.0, 400.0)
+    prof = TabulatedProfile(t_tab, rng.uniform(2.0, 15.0, t_tab.size))
+    table = make_psi(BASES_FOR_PSI[name], prof, horizon_s=300.0, step_s=1.0)
+    on = np.arange(-3.0, 305.0, 0.5)
+    for _ in range(50):
+        t = rng.choice(on, size=int(rng.integers(16, 400)))
+        if rng.random() < 0.5:
+            t = np.concatenate([t, rng.uniform(-5.0, 310.0, 20)])
+        assert np.array_equal(table.cumulative(t), table._at(t, table._cum))

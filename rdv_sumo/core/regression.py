@@ -10,6 +10,7 @@ mission: Ψ(t) = ∫_{0}^{t} φ(θ̇_h(τ)) dτ and ψ(t₀, t_f) = Ψ(t_f) − 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol
 
 import casadi as ca
@@ -196,6 +197,8 @@ def predict_position(
 # piecewise-linear profile, and to machine precision for Fourier features of sane lengthscales.
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
 _GL_U = 0.5 * (_GL_X + 1.0)  # the nodes on [0, 1]
+_LATTICE_STEP_S = 0.5  # `QuadraturePsi.cumulative` keeps Ψ on this lattice of times (s)
+_LATTICE_MIN_ASK = 16  # ... for questions of at least this many times
 
 
 class Psi(Protocol):
@@ -338,7 +341,32 @@ class QuadraturePsi:
     def cumulative(self, t_s: np.ndarray | float) -> np.ndarray:
         if isinstance(t_s, float | int):
             return self._at_scalar(float(t_s))
-        return self._at(np.atleast_1d(np.asarray(t_s, dtype=float)), self._cum)
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if t.ndim != 1 or t.size < _LATTICE_MIN_ASK:
+            return self._at(t, self._cum)
+        # The risk check and the waiting course ask for the same times step after step (a
+        # 0.5 s grid on a 1 s clock): those are read from a table made once by the same
+        # vectorised arithmetic (elementwise, so the same numbers); the others are computed.
+        start, values = self._lattice
+        u = (t - start) / _LATTICE_STEP_S
+        k = np.rint(u)
+        on = (k == u) & (k >= 0) & (k < len(values))
+        if on.all():
+            return values[k.astype(np.intp)]
+        out = np.empty((t.size, self.basis.dim))
+        out[on] = values[k[on].astype(np.intp)]
+        out[~on] = self._at(t[~on], self._cum)
+        return out
+
+    @cached_property
+    def _lattice(self) -> tuple[float, np.ndarray]:
+        """Ψ every `_LATTICE_STEP_S` over the grid (and a step beyond each end)."""
+        grid = self.t_grid_s
+        start = np.floor(grid[0] / _LATTICE_STEP_S) * _LATTICE_STEP_S - _LATTICE_STEP_S
+        t = start + _LATTICE_STEP_S * np.arange(
+            int(np.ceil((grid[-1] - start) / _LATTICE_STEP_S)) + 2
+        )
+        return float(start), self._at(t, self._cum)
 
     @property
     def table(self) -> np.ndarray:

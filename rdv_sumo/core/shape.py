@@ -111,8 +111,14 @@ class ResidualShape:
     def quantile(self, level: float, horizon_s: np.ndarray | float) -> np.ndarray:
         """u_ℓ(T) for each horizon T (s): the level first, in each bin, then the horizon
         (as `quantile_ca` writes it)."""
-        q = np.asarray(self.quantiles, dtype=float)
-        at_level = np.array([np.interp(level, self.levels, q[b]) for b in range(q.shape[0])])
+        # The level's quantile in each bin depends on the level alone: made once per level (a
+        # cache in the instance, not state: the dataclass stays frozen).
+        cache = self.__dict__.setdefault("_at_level", {})
+        at_level = cache.get(level)
+        if at_level is None:
+            q = np.asarray(self.quantiles, dtype=float)
+            at_level = np.array([np.interp(level, self.levels, q[b]) for b in range(q.shape[0])])
+            cache[level] = at_level
         T = np.atleast_1d(np.asarray(horizon_s, dtype=float))
         return np.interp(T, self.horizon_s, at_level)
 
