@@ -463,16 +463,12 @@ class RendezvousPlanner:
                     )
                 )
             attempts.append(("ipopt", {"x0": z_shifted}))
-        elif self.config.solver == "sqp":
-            attempts.append(("sqp", None))  # cold: the fast solver from the guess first
         attempts.append(("ipopt", None))  # None: the heuristic guess, made only if needed
-        elapsed, plan, guess = 0.0, None, None
+        elapsed, plan = 0.0, None
         for name, start in attempts:
             t_start = time.perf_counter()
             if start is None:
-                if guess is None:
-                    guess = self.initial_guess(inputs, committed)
-                start = {"x0": guess}
+                start = {"x0": self.initial_guess(inputs, committed)}
             try:
                 out = None
                 if name == "sqp":
