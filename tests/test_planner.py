@@ -361,6 +361,10 @@ def test_an_unreachable_rendezvous_is_called_infeasible():
     blr, _ = warm_regression(0)
     planner = make_planner()
     inputs = dataclasses.replace(first_inputs(blr), energy_available_J=50.0)  # 50 J: hover 50 s
+    plan = planner.solve(inputs)  # a cold start: turned away before any solve (`core.reach`)
+    assert not plan.ok and plan.failure == "infeasible", plan.status
+    assert plan.status.startswith("infeasible: out of reach: every meeting on the predicted")
+    assert planner.solve(first_inputs(blr)).ok  # warm now: the solvers, then phase 1, judge
     plan = planner.solve(inputs)
     assert not plan.ok and plan.failure == "infeasible", plan.status
     assert plan.status.startswith("infeasible: rows violated by")

@@ -31,6 +31,7 @@ from rdv_sumo.core.ocp import (
 )
 from rdv_sumo.core.path import Path
 from rdv_sumo.core.prediction import Prediction
+from rdv_sumo.core.reach import out_of_reach
 from rdv_sumo.core.regression import Posterior, Psi
 from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.core.spread import ProcessSpread
@@ -443,6 +444,36 @@ class RendezvousPlanner:
         if committed:  # after the decision: the meeting's energy weighs too
             p[self._p_slices["w_energy"]] = self.config.commit_energy_weight
         have_warm = warm and self._warm is not None and self._warm_committed == committed
+        if not have_warm and not committed:
+            # A cold start (a mission's first plan, a fleet's candidate car): no solve where
+            # no plan can exist (`core.reach`).
+            why = out_of_reach(
+                inputs.uas_xy_m,
+                inputs.energy_available_J,
+                inputs.theta0_m,
+                inputs.car_time_s,
+                inputs.posterior.mean,
+                inputs.rendezvous_offset_m,
+                self.path,
+                self.psi,
+                self.uas,
+                self.config.horizon_s,
+                self.config.dwell_time_s,
+            )
+            if why is not None:
+                z = self.initial_guess(inputs)
+                plan = plan_from_solution(
+                    self.problem,
+                    z,
+                    p,
+                    False,
+                    f"infeasible: {why}",
+                    0.0,
+                    0,
+                    False,
+                    self.outputs(z, p),
+                )
+                return dataclasses.replace(plan, failure="infeasible")
         attempts: list[tuple[str, dict | None]] = []
         if have_warm:
             assert self._warm is not None
