@@ -172,3 +172,16 @@ def test_a_planner_forked_onto_another_route_plans_as_one_built_for_it(tmp_path,
     short = PolylinePath(np.array([[0.0, 0.0], [100.0, 0.0]]))
     with pytest.raises(ValueError, match="table of another size"):
         base.fork(uas, short)
+
+
+@needs_compiler
+def test_the_compiled_solver_keeps_the_configured_iteration_limit(tmp_path):
+    """max_iterations reaches the compiled SQP (its limit is written into the code)."""
+    counts = []
+    for limit in (100, 2):
+        planner = _planner(PlannerConfig(max_iterations=limit), CachedCompiler(tmp_path))
+        inputs = _problems(1)[0]
+        start = {"x0": planner.initial_guess(inputs)}
+        stats = planner._solve_sqp(planner.parameters(inputs), False, start)[4]
+        counts.append(stats["iter_count"])
+    assert counts[0] > 2 and counts[1] == 2, counts

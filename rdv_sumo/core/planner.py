@@ -274,7 +274,8 @@ class RendezvousPlanner:
         fast = evaluate = None
         if compiler is not None and compiler.available and config.solver == "sqp":
             self.problem = self.build()
-            fast = compiler.sqp_solver(self._fused_sqp(make_solver(self.problem, "sqp")))
+            sqp = make_solver(self.problem, "sqp", config.max_iterations)
+            fast = compiler.sqp_solver(self._fused_sqp(sqp))
             evaluate = compiler.function(self.problem.evaluate) if fast is not None else None
         self.compiled = fast is not None and evaluate is not None  # the call gives OUTPUTS too
         if self.compiled:
