@@ -197,7 +197,7 @@ def meeting_energies_J(
     )
     c = cost(coarse, thetas_at(coarse))
     ks = np.argmin(c, axis=1)
-    fine_T, fine_theta, which = [], [], []
+    fine_T, which = [], []
     for w, k in enumerate(ks):
         if not np.isfinite(c[w, k]):
             continue
@@ -205,11 +205,13 @@ def meeting_energies_J(
         step = _COARSE_S if coarse[k] < near else _FAR_S
         fine = np.arange(max(first, coarse[k] - step), min(last, coarse[k] + step), _FINE_S)
         fine_T.append(fine)
-        fine_theta.append(thetas_at(fine)[w])
         which.append(np.full(fine.size, w))
     if fine_T:
-        c_fine = cost(np.concatenate(fine_T), np.concatenate(fine_theta))
-        owner = np.concatenate(which)
+        # Every trajectory's fine grid in one pass (elementwise, so the same numbers), each
+        # trajectory read on its own grid.
+        T_all, owner = np.concatenate(fine_T), np.concatenate(which)
+        fine_theta = thetas_at(T_all)[owner, np.arange(T_all.size)]
+        c_fine = cost(T_all, fine_theta)
         for w in set(owner.tolist()):
             best[w] = min(best[w], c_fine[owner == w].min())
     return best
