@@ -97,9 +97,8 @@ class Prediction:
 
 
 _ENVELOPE_STEP_S = 0.5  # the grid of the slow end's non-receding envelope (s)
-_ENVELOPE_SPAN_S = (
-    600.0  # made this far at once (s): a mission's length, which the waiting course asks for
-)
+# made this far at once (s): a mission's length, which the waiting course asks for
+_ENVELOPE_SPAN_S = 600.0
 
 
 def bound_from_m(
