@@ -297,6 +297,8 @@ class RendezvousPlanner:
         self._warm_source = ""
 
     def _use_interpreted_fast_path(self) -> None:
+        """No compiled code (no compiler, or it failed): the fast path, the plan's outputs and
+        the problem the planner reads its layout from are the interpreted problem's."""
         interp = self._interp
         self.problem = interp.problem
         self._sqp_buffer = _Buffered(interp.solver(self.config.solver))
