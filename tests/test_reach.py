@@ -12,7 +12,6 @@ import rdv_sumo.core.planner as planner_module
 from rdv_sumo.core.path import PolylinePath
 from rdv_sumo.core.planner import PlanInputs, PlannerConfig, RendezvousPlanner
 from rdv_sumo.core.profile import TabulatedProfile
-from rdv_sumo.core.reach import out_of_reach
 from rdv_sumo.core.regression import make_psi
 from rdv_sumo.core.uas import UASConfig
 
@@ -45,19 +44,7 @@ def test_the_screen_never_turns_away_a_problem_the_solver_solves(monkeypatch, ki
     planner = RendezvousPlanner(config, uas, ROAD, PSI, BASIS.dim)
     screened = solved = infeasible = 0
     for inputs in _cases(CASES, seed={"risk_aware": 1, "risk_neutral": 2, "robust": 3}[kind]):
-        why = out_of_reach(
-            inputs.uas_xy_m,
-            inputs.energy_available_J,
-            inputs.theta0_m,
-            inputs.car_time_s,
-            inputs.posterior.mean,
-            inputs.rendezvous_offset_m,
-            ROAD,
-            PSI,
-            uas,
-            config.horizon_s,
-            config.dwell_time_s,
-        )
+        why = planner.out_of_reach(inputs)
         with monkeypatch.context() as m:
             m.setattr(planner_module, "out_of_reach", lambda *a, **k: None)
             planner.reset()

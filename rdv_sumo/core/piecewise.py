@@ -101,15 +101,17 @@ def evaluate_ca(x: ca.SX, table: ca.SX | np.ndarray, width: int) -> ca.SX:
     derivative, so the solver's derivatives are the cubic's own."""
     if isinstance(table, np.ndarray):
         start, step, intervals = (float(v) for v in table[:_HEAD])
-        capacity = (table.size - _HEAD) // (4 * width)
-        lookup = _constant_lookup(table[_HEAD:], capacity, width)
+        lookup = _constant_lookup(table[_HEAD:], (table.size - _HEAD) // (4 * width), width)
     else:
         start, step, intervals = table[0], table[1], table[2]
-        capacity = (table.numel() - _HEAD) // (4 * width)
-        lookup = _lookup(capacity, width)
+        shared = _lookup((table.numel() - _HEAD) // (4 * width), width)
+
+        def lookup(k: ca.SX) -> ca.SX:
+            return shared(k, table[_HEAD:])
+
     k = ca.fmin(ca.fmax(ca.floor((x - start) / step), 0.0), intervals - 1.0)
     s = x - (start + (k + 0.5) * step)
-    c = lookup(k) if isinstance(table, np.ndarray) else lookup(k, table[_HEAD:])
+    c = lookup(k)
     c0, c1, c2, c3 = (c[i * width : (i + 1) * width] for i in range(4))
     return c0 + s * (c1 + s * (c2 + s * c3))
 

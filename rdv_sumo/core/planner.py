@@ -434,6 +434,22 @@ class RendezvousPlanner:
             v=np.concatenate([v1, v2, v3, v4]), t=[t1, t2, t3, t4], **extra
         )
 
+    def out_of_reach(self, inputs: PlanInputs) -> str | None:
+        """Why no plan can exist for these inputs (`core.reach`), or None when one may."""
+        return out_of_reach(
+            inputs.uas_xy_m,
+            inputs.energy_available_J,
+            inputs.theta0_m,
+            inputs.car_time_s,
+            inputs.posterior.mean,
+            inputs.rendezvous_offset_m,
+            self.path,
+            self.psi,
+            self.uas,
+            self.config.horizon_s,
+            self.config.dwell_time_s,
+        )
+
     # -- solve ------------------------------------------------------------------------------
     def solve(self, inputs: PlanInputs, committed: bool = False, warm: bool = True) -> Plan:
         """Solve for the current inputs.
@@ -450,19 +466,7 @@ class RendezvousPlanner:
         if not have_warm and not committed:
             # A cold start (a mission's first plan, a fleet's candidate car): no solve where
             # no plan can exist (`core.reach`).
-            why = out_of_reach(
-                inputs.uas_xy_m,
-                inputs.energy_available_J,
-                inputs.theta0_m,
-                inputs.car_time_s,
-                inputs.posterior.mean,
-                inputs.rendezvous_offset_m,
-                self.path,
-                self.psi,
-                self.uas,
-                self.config.horizon_s,
-                self.config.dwell_time_s,
-            )
+            why = self.out_of_reach(inputs)
             if why is not None:
                 z = self.initial_guess(inputs)
                 plan = plan_from_solution(
