@@ -74,26 +74,49 @@ class Prediction:
         T ≥ 0 (s).  A car never reverses, so every quantile of its position is non-decreasing
         in T: where the bound's low end would recede (its sd growing faster than the mean),
         the slow car keeps the furthest point it has reached, lo*(T) = max(lo(T), lo(T') for
-        T' ≤ T on a 0.5 s grid); where lo does not recede lo* = lo exactly."""
+        T' ≤ T on a 0.5 s grid); where lo does not recede lo* = lo exactly.
+
+        Horizons on that grid are read from it (the envelope needs the whole grid anyway, and
+        the risk check's coarse times and the waiting course's all lie on it): every formula
+        is elementwise, so the same numbers as computing them."""
         T = np.asarray(horizon_s, dtype=float)
-        mean, var = self.mean_var(T)
-        lo, hi = bound_from_m(mean, np.sqrt(var), z, T, self.shape)
-        if T.size:
-            grid, g_lo = self._slow_envelope(float(T.max()), z)
-            k = np.clip(np.searchsorted(grid, T, side="right") - 1, 0, grid.size - 1)
-            lo = np.maximum(lo, g_lo[k])
+        if not T.size:
+            mean, var = self.mean_var(T)
+            lo, hi = bound_from_m(mean, np.sqrt(var), z, T, self.shape)
+            return mean, lo, hi
+        lattice = self._lattice(float(T.max()), z)
+        grid = lattice[0]
+        u = T / _ENVELOPE_STEP_S
+        k = np.rint(u)
+        on = (k == u) & (k >= 0) & (k < grid.size)
+        if on.all():
+            i = k.astype(np.intp)
+            return lattice[1][i], lattice[2][i], lattice[3][i]
+        mean, lo, hi = np.empty(T.shape), np.empty(T.shape), np.empty(T.shape)
+        i = k[on].astype(np.intp)
+        mean[on], lo[on], hi[on] = lattice[1][i], lattice[2][i], lattice[3][i]
+        off = ~on
+        m_off, v_off = self.mean_var(T[off])
+        lo_off, hi[off] = bound_from_m(m_off, np.sqrt(v_off), z, T[off], self.shape)
+        j = np.clip(np.searchsorted(grid, T[off], side="right") - 1, 0, grid.size - 1)
+        mean[off], lo[off] = m_off, np.maximum(lo_off, lattice[2][j])
         return mean, lo, hi
 
-    def _slow_envelope(self, up_to_s: float, z: float) -> tuple[np.ndarray, np.ndarray]:
-        """The running maximum of the low end on the 0.5 s grid, made once per prediction for
-        the whole horizon asked (a risk check asks four times)."""
-        cached = self.__dict__.get("_envelope")
+    def _lattice(
+        self, up_to_s: float, z: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """On the 0.5 s grid from T = 0, made once per prediction for the whole horizon asked
+        (a risk check asks four times, the waiting course once more): the grid (s), the mean,
+        the low end's running maximum (the slow car's envelope) and the high end (m)."""
+        cached = self.__dict__.get("_lattice_at")
         if cached is None or cached[0] != z or cached[1][-1] < up_to_s:
             top = max(up_to_s, _ENVELOPE_SPAN_S)
             grid = np.arange(0.0, top + _ENVELOPE_STEP_S, _ENVELOPE_STEP_S)
-            cached = (z, grid, np.maximum.accumulate(self.bound_m(grid, z)[0]))
-            self.__dict__["_envelope"] = cached  # a cache, not state: the dataclass stays frozen
-        return cached[1], cached[2]
+            mean, var = self.mean_var(grid)
+            lo, hi = bound_from_m(mean, np.sqrt(var), z, grid, self.shape)
+            cached = (z, grid, mean, np.maximum.accumulate(lo), hi)
+            self.__dict__["_lattice_at"] = cached  # a cache, not state: the dataclass stays frozen
+        return cached[1], cached[2], cached[3], cached[4]
 
 
 _ENVELOPE_STEP_S = 0.5  # the grid of the slow end's non-receding envelope (s)

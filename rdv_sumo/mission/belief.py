@@ -1,7 +1,9 @@
 """What the UAS knows about one car: the regression it learns from the car's measurements, the
 learned noise scale, the samples and the car's lane (a running mean of its offset across the
 route).  One per car: every drone that targets the car reads the same belief, and it learns
-once per step, whoever reads it.
+each sample once, whoever reads it.  It learns when it is read: a fleet observes hundreds of cars
+that no drone is flying to, and replaying the same samples in the same order later gives the
+same posterior, number for number.
 """
 
 from __future__ import annotations
@@ -32,11 +34,12 @@ class CarBelief:
         noise_scale: NoiseScale | None = None,
     ) -> None:
         self.path = path
-        self.regression = regression
+        self._regression = regression
         self.profile = profile
         self.learns = learns
-        self.noise_scale = noise_scale
-        self.samples: list[tuple[float, float]] = []  # (θ̇_h, θ̇_meas) learned, m/s
+        self._noise_scale = noise_scale
+        self._samples: list[tuple[float, float]] = []  # (θ̇_h, θ̇_meas) learned, m/s
+        self._pending: list[tuple[float, float]] = []  # (t_c in s, θ̇_meas in m/s) not yet learned
         # The car's measured offset across the route (its lane): a running mean, so the GNSS
         # noise averages out while a lane change still shows within a few steps.  The last
         # measurements are kept and turned into offsets only when a plan asks (a fleet learns
@@ -46,20 +49,46 @@ class CarBelief:
         self._lateral_pending = 0  # measurements not yet turned into offsets
 
     def learn(self, obs: Observation) -> None:
-        """One observation of the car: its lane, and (when learning) one regression sample."""
+        """One observation of the car: its lane, and (when learning) one regression sample,
+        learned when the belief is next read."""
         if obs.car_active and obs.car_xy_meas_m is not None:
             self._lane_obs.append((obs.theta_meas_m, obs.car_xy_meas_m))
             self._lateral_pending = min(self._lateral_pending + 1, LATERAL_WINDOW)
         if self.learns and obs.car_active:
-            h = float(self.profile.mean(obs.car_time_s))
-            if self.noise_scale is not None:  # the innovation before the sample is learned
-                reg = self.regression
-                e, s = innovation(
-                    reg.basis, reg.posterior, reg.noise_var, h, obs.theta_dot_meas_mps
-                )
-                self.noise_scale = self.noise_scale.update(e, s)
-            self.regression.update(h, obs.theta_dot_meas_mps)
-            self.samples.append((h, obs.theta_dot_meas_mps))
+            self._pending.append((obs.car_time_s, obs.theta_dot_meas_mps))
+
+    def _catch_up(self) -> None:
+        """Learn the samples observed since the belief was last read, in their order."""
+        pending, self._pending = self._pending, []
+        for car_time_s, speed_mps in pending:
+            h = float(self.profile.mean(car_time_s))
+            if self._noise_scale is not None:  # the innovation before the sample is learned
+                reg = self._regression
+                e, s = innovation(reg.basis, reg.posterior, reg.noise_var, h, speed_mps)
+                self._noise_scale = self._noise_scale.update(e, s)
+            self._regression.update(h, speed_mps)
+            self._samples.append((h, speed_mps))
+
+    @property
+    def regression(self) -> BayesianLinearRegression:
+        """The regression, having learned every sample observed so far."""
+        if self._pending:
+            self._catch_up()
+        return self._regression
+
+    @property
+    def noise_scale(self) -> NoiseScale | None:
+        """The learned noise scale, up to the last observation (None: the paper's model)."""
+        if self._pending:
+            self._catch_up()
+        return self._noise_scale
+
+    @property
+    def samples(self) -> list[tuple[float, float]]:
+        """(θ̇_h, θ̇_meas) of every sample learned so far (m/s)."""
+        if self._pending:
+            self._catch_up()
+        return self._samples
 
     @property
     def lateral_m(self) -> deque[float]:
