@@ -6,8 +6,37 @@ The same σ is used to draw the speed noise and, in the regression, as the assum
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+
+
+class Normals(Protocol):
+    """A stream of standard normals (numpy's Generator is one)."""
+
+    def standard_normal(self, size: int) -> np.ndarray: ...
+
+
+class BufferedNormals:
+    """The standard normals of `rng`, drawn `block` at a time: the same sequence as drawing
+    them a few per call (numpy's Generator fills an array one draw after the other), for one
+    call per block instead of one per observation (a fleet observes hundreds of cars a step)."""
+
+    def __init__(self, rng: np.random.Generator, block: int = 256) -> None:
+        self._rng, self._block = rng, block
+        self._buf = np.empty(0)
+        self._i = 0
+
+    def standard_normal(self, size: int) -> np.ndarray:
+        """The next `size` normals."""
+        if self._i + size > self._buf.size:
+            self._buf = np.concatenate(
+                [self._buf[self._i :], self._rng.standard_normal(max(self._block, size))]
+            )
+            self._i = 0
+        out = self._buf[self._i : self._i + size]
+        self._i += size
+        return out
 
 
 @dataclass(frozen=True)
@@ -23,9 +52,7 @@ class MeasurementModel:
         if self.position_noise_std_m < 0:
             raise ValueError("position_noise_std_m must be >= 0")
 
-    def measure(
-        self, theta_m: float, theta_dot_mps: float, rng: np.random.Generator
-    ) -> tuple[float, float]:
+    def measure(self, theta_m: float, theta_dot_mps: float, rng: Normals) -> tuple[float, float]:
         """Noisy (θ, θ̇); always draws two normals so the random stream does not depend on σ."""
         e_pos, e_speed = rng.standard_normal(2)
         return (

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import traci.constants as tc
 
-from rdv_sumo.core.measurement import MeasurementModel
+from rdv_sumo.core.measurement import BufferedNormals, MeasurementModel
 from rdv_sumo.worlds.base import Observation, WorldError
 from rdv_sumo.worlds.sumo.route import RouteGeometry, RouteTracker
 
@@ -43,8 +43,8 @@ class TrackedCar:
         self.geometry = geometry
         self.measurement = measurement
         self.tracker = RouteTracker(geometry)
-        self.noise_rng = noise_rng
-        self.xy_noise_rng = xy_noise_rng
+        self.noise_rng = BufferedNormals(noise_rng)
+        self.xy_noise_rng = BufferedNormals(xy_noise_rng)
         self.last: Observation | None = None
         self.depart_time_s = math.nan
 
@@ -61,13 +61,19 @@ class TrackedCar:
         return self.last is None or self.last.car_active
 
     def observe(
-        self, sim: Any, time_s: float, arrived: Any = None, teleported: Any = None
+        self,
+        sim: Any,
+        time_s: float,
+        arrived: Any = None,
+        teleported: Any = None,
+        results: Any = None,
     ) -> Observation:
         """The car at SUMO time `time_s`; once it has left, the last observation, re-timed.
-        `arrived`, `teleported`: this step's SUMO id lists when the caller already has them."""
+        `arrived`, `teleported`: this step's SUMO id lists, `results` its subscription results
+        of this car, when the caller already has them (read for all cars in one call)."""
         if self.last is not None and not self.last.car_active:
             return replace(self.last, world_time_s=time_s, car_time_s=time_s - self.depart_time_s)
-        event = self.fault_event(sim, arrived, teleported)
+        event = self.fault_event(sim, arrived, teleported, results)
         if event and self.last is None:
             raise WorldError(
                 f"the target car was {event} in the step it departed; choose a longer route"
@@ -82,7 +88,7 @@ class TrackedCar:
                 event=event,
             )
             return self.last
-        res = sim.vehicle.getSubscriptionResults(self.vehicle_id)
+        res = sim.vehicle.getSubscriptionResults(self.vehicle_id) if results is None else results
         theta, scale = self.tracker.locate(
             res[tc.VAR_LANE_ID], res[tc.VAR_LANEPOSITION], res[tc.VAR_DISTANCE]
         )
@@ -115,8 +121,11 @@ class TrackedCar:
             pass
         return True
 
-    def fault_event(self, sim: Any, arrived: Any = None, teleported: Any = None) -> str:
-        """'arrived', 'teleported' or 'removed' when the car left its route this step, else ''."""
+    def fault_event(
+        self, sim: Any, arrived: Any = None, teleported: Any = None, results: Any = None
+    ) -> str:
+        """'arrived', 'teleported' or 'removed' when the car left its route this step, else ''
+        (`results`: the car's subscription results of this step, when the caller has them)."""
         if arrived is None:
             arrived = sim.simulation.getArrivedIDList()
         if self.vehicle_id in arrived:
@@ -126,7 +135,7 @@ class TrackedCar:
         if self.vehicle_id in teleported:
             return "teleported"
         # A removed vehicle's subscription comes back empty: no need to scan every vehicle id.
-        res = sim.vehicle.getSubscriptionResults(self.vehicle_id)
+        res = sim.vehicle.getSubscriptionResults(self.vehicle_id) if results is None else results
         if not res or not res.get(tc.VAR_LANE_ID):
             return "removed"
         return ""

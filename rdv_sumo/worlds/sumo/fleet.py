@@ -184,12 +184,13 @@ class SumoFleetWorld:
                 self._tracked[vid].departed(sim)
         arrived = set(sim.simulation.getArrivedIDList())
         teleported = set(sim.simulation.getStartingTeleportIDList())
+        results = sim.vehicle.getAllSubscriptionResults()  # every car's, in one call
         out: dict[str, Observation] = {}
         ended = []
         for vid, car in self._tracked.items():
             if vid in self._waiting:
                 continue
-            ob = car.observe(sim, self._time_s, arrived, teleported)
+            ob = car.observe(sim, self._time_s, arrived, teleported, results.get(vid, {}))
             out[vid] = ob
             if not ob.car_active:
                 ended.append(vid)
