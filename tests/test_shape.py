@@ -121,6 +121,34 @@ def test_the_slow_end_of_the_risk_check_never_recedes():
     np.testing.assert_array_equal(lo_n, narrow.bound_m(moving, 1.96)[0])
 
 
+def test_horizons_on_the_lattice_are_read_with_the_numbers_they_would_be_computed_with():
+    """On the 0.5 s lattice the trajectories come from the prediction's table, off it they are
+    computed: either way the same bits as the formulas (mean, bound, running maximum), in any
+    mixture, shaped or not."""
+    basis = PolynomialBasis(1)
+    blr, _ = paper_regression(0)
+    psi = make_psi(basis, PROFILE, horizon_s=300.0)
+    rng = np.random.default_rng(5)
+    h = rng.uniform(0.0, 40.0, 3000)
+    shape = ResidualShape.fit(_skewed(rng, h.size), h, bins=3)
+    T = np.concatenate([np.arange(1.0, 90.0, 0.5), np.arange(3.02, 9.0, 0.05), [0.0, 120.0]])
+    for pred in (
+        Prediction(12.0, 3.3, blr.posterior, psi, 4.0, 1.0, ProcessSpread(400.0, 30.0)),
+        Prediction(12.0, 3.3, blr.posterior, psi, 4.0, 1.0, ProcessSpread(20.0, 15.0), shape),
+    ):
+        grid = np.arange(0.0, 600.0 + 0.5, 0.5)
+        g_lo = np.maximum.accumulate(pred.bound_m(grid, 1.96)[0])
+        want_mean = pred.mean_var(T)[0]
+        lo, hi = pred.bound_m(T, 1.96)
+        k = np.clip(np.searchsorted(grid, T, side="right") - 1, 0, grid.size - 1)
+        mean, lo_star, hi_star = pred.end_trajectories_m(T, 1.96)
+        np.testing.assert_array_equal(mean, want_mean)
+        np.testing.assert_array_equal(lo_star, np.maximum(lo, g_lo[k]))
+        np.testing.assert_array_equal(hi_star, hi)
+        on = T[::3][(T[::3] * 2) % 1 == 0]  # all on the lattice: read from it alone
+        np.testing.assert_array_equal(pred.end_trajectories_m(on, 1.96)[0], pred.mean_var(on)[0])
+
+
 def test_calibration_scores_a_shaped_forecast_by_its_own_cdf():
     """Forecasts whose errors follow the shape they carry: flat PIT and 95 % coverage, where
     the Gaussian reading of the same runs is off; CRPS from the shape is the lower."""

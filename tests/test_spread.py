@@ -121,3 +121,40 @@ def test_a_replay_on_a_driver_like_history_needs_no_spread():
     assert rep.horizon_s.size > 1000
     u = rep.residual_m / np.sqrt(rep.base_var_m2)
     assert np.mean(np.abs(u) <= 1.96) > 0.9
+
+
+def test_a_belief_read_late_learns_what_one_read_every_step_learns():
+    """A fleet's belief learns when it is read: the same samples in the same order, so the same
+    posterior and noise scale, bit for bit, as learning at every observation."""
+    from rdv_sumo.core.path import LinePath
+    from rdv_sumo.mission.belief import CarBelief
+    from rdv_sumo.worlds.base import Observation
+
+    rng = np.random.default_rng(7)
+    eager, lazy = (
+        CarBelief(LinePath(), paper_regression(0)[0], PROFILE, True, NoiseScale.prior(3.0))
+        for _ in range(2)
+    )
+    for k in range(40):
+        speed = 10.0 + rng.normal(0.0, 3.0)
+        obs = Observation(k, float(k), 10.0 * k, speed, 10.0 * k, speed, (10.0 * k, 0.0))
+        eager.learn(obs)
+        assert len(eager.samples) == k + 1  # read every step: learned at once
+        lazy.learn(obs)
+    assert lazy.samples == eager.samples and len(lazy.samples) == 40
+    assert lazy.noise_scale == eager.noise_scale and lazy.noise_scale.samples == 40
+    a, b = lazy.regression.posterior, eager.regression.posterior
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.cov, b.cov)
+    assert a.samples == b.samples
+
+
+def test_block_drawn_noise_is_the_generators_own_sequence():
+    from rdv_sumo.core.measurement import BufferedNormals
+
+    one_by_one = np.random.default_rng(11)
+    buffered = BufferedNormals(np.random.default_rng(11), block=7)
+    want = np.concatenate([one_by_one.standard_normal(2) for _ in range(20)])
+    have = np.concatenate([buffered.standard_normal(2) for _ in range(20)])
+    np.testing.assert_array_equal(have, want)
+    assert buffered.standard_normal(9).size == 9  # more than a block at once

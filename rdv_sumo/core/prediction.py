@@ -79,7 +79,7 @@ class Prediction:
         Horizons on that grid are read from it (the envelope needs the whole grid anyway, and
         the risk check's coarse times and the waiting course's all lie on it): every formula
         is elementwise, so the same numbers as computing them."""
-        T = np.asarray(horizon_s, dtype=float)
+        T = np.atleast_1d(np.asarray(horizon_s, dtype=float))
         if not T.size:
             mean, var = self.mean_var(T)
             lo, hi = bound_from_m(mean, np.sqrt(var), z, T, self.shape)
