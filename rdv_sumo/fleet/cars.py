@@ -1,5 +1,6 @@
-"""What the fleet knows about each ride-share car: one belief (regression) per car, learned once
-per step and shared by every drone that targets it, and one built planner per size of the
+"""What the fleet knows about each ride-share car: one belief (regression) per car, given each
+step's observation once (it learns when a drone or the dispatcher reads it) and shared by every
+drone that targets it, and one built planner per size of the
 route's and ψ's tables (the CasADi problem depends on those sizes only), forked onto each route,
 from which each drone's mission gets its own warm copy."""
 
@@ -79,8 +80,8 @@ class CarModels:
         self.build_times_s: list[float] = []
 
     def observe(self, observations: dict[str, Observation]) -> None:
-        """Learn one step: every car's belief from its observation, once.  A car that left
-        keeps its last observation (its drones fly their abort paths)."""
+        """One step: every car's belief is given its observation, once (learned when read).
+        A car that left keeps its last observation (its drones fly their abort paths)."""
         for car_id, obs in observations.items():
             model = self.models.get(car_id)
             if model is None:

@@ -1,7 +1,7 @@
 """A fleet run: one SUMO simulation, K ride-share cars, the depots' drones and the orders, all
 driven by one clock.  Each step:
 
-    observe   every car's observation; each car's belief learns once
+    observe   every car's observation, once; each car's belief learns it when read
     orders    release the due ones; a queued order waiting too long is missed
     agents    every flying drone's mission observes its car and flies one step
               (`Mission.observe`, `Mission.step`: the single mission's own loop body)
