@@ -297,6 +297,10 @@ def make_solver(problem: Problem, solver: str, max_iterations: int = 100) -> ca.
                 "print_header": False,
                 "print_info": False,
                 "error_on_fail": False,
+                # Measured on a fleet's warm solves: a QP that has not converged in 200
+                # iterations seldom does in its default 1,000, and those QPs made the SQP's slow
+                # tail (up to 0.7 s a solve); the SQP then stops or Ipopt takes over.
+                "max_iter": 200,
             },
             # The cost is linear in the durations, so the exact Hessian is singular: clip it.
             "convexify_strategy": "eigen-clip",
