@@ -1,7 +1,7 @@
 """Golden summaries: whole missions rerun and compared with committed ones.
 
 Every decision, outcome, reason, count and step is compared exactly; every real number to 1e-9
-relative (1e-9 absolute near zero).  Byte for byte would hold only on the CPU the goldens were
+relative (1e-6 absolute near zero).  Byte for byte would hold only on the CPU the goldens were
 made on: numpy's and OpenBLAS's kernels are chosen per CPU at run time (AVX2 or AVX-512), and
 their last bits differ (seen: 30 of the 42 summaries differ between two x86 machines, by at
 most 2e-12 relative, no decision or outcome).  A change of behaviour moves numbers far more

@@ -83,13 +83,18 @@ def test_a_malformed_shape_is_refused(bad):
         ResidualShape(**{**good, **bad})
 
 
-def test_a_shaped_prediction_reads_its_bound_from_the_quantiles():
-    basis = PolynomialBasis(1)
+def _paper_posterior_psi_and_shape(seed: int):
+    """The paper regression's posterior, ψ on the paper profile, and a skewed residual shape
+    fitted on 3,000 draws of `seed`."""
     blr, _ = paper_regression(0)
-    psi = make_psi(basis, PROFILE, horizon_s=300.0)
-    rng = np.random.default_rng(3)
+    psi = make_psi(PolynomialBasis(1), PROFILE, horizon_s=300.0)
+    rng = np.random.default_rng(seed)
     h = rng.uniform(0.0, 40.0, 3000)
-    shape = ResidualShape.fit(_skewed(rng, h.size), h, bins=3)
+    return blr, psi, ResidualShape.fit(_skewed(rng, h.size), h, bins=3)
+
+
+def test_a_shaped_prediction_reads_its_bound_from_the_quantiles():
+    blr, psi, shape = _paper_posterior_psi_and_shape(3)
     gauss = Prediction(0.0, 0.0, blr.posterior, psi, 4.0, 1.0, ProcessSpread(20.0, 15.0))
     shaped = Prediction(0.0, 0.0, blr.posterior, psi, 4.0, 1.0, ProcessSpread(20.0, 15.0), shape)
     T = np.array([5.0, 20.0, 35.0])
@@ -125,12 +130,7 @@ def test_horizons_on_the_lattice_are_read_with_the_numbers_they_would_be_compute
     """On the 0.5 s lattice the trajectories come from the prediction's table, off it they are
     computed: either way the same bits as the formulas (mean, bound, running maximum), in any
     mixture, shaped or not."""
-    basis = PolynomialBasis(1)
-    blr, _ = paper_regression(0)
-    psi = make_psi(basis, PROFILE, horizon_s=300.0)
-    rng = np.random.default_rng(5)
-    h = rng.uniform(0.0, 40.0, 3000)
-    shape = ResidualShape.fit(_skewed(rng, h.size), h, bins=3)
+    blr, psi, shape = _paper_posterior_psi_and_shape(5)
     T = np.concatenate([np.arange(1.0, 90.0, 0.5), np.arange(3.02, 9.0, 0.05), [0.0, 120.0]])
     for pred in (
         Prediction(12.0, 3.3, blr.posterior, psi, 4.0, 1.0, ProcessSpread(400.0, 30.0)),

@@ -81,9 +81,7 @@ class Prediction:
         is elementwise, so the same numbers as computing them."""
         T = np.atleast_1d(np.asarray(horizon_s, dtype=float))
         if not T.size:
-            mean, var = self.mean_var(T)
-            lo, hi = bound_from_m(mean, np.sqrt(var), z, T, self.shape)
-            return mean, lo, hi
+            return self._ends(T, z)
         lattice = self._lattice(float(T.max()), z)
         grid = lattice[0]
         u = T / _ENVELOPE_STEP_S
@@ -96,10 +94,15 @@ class Prediction:
         i = k[on].astype(np.intp)
         mean[on], lo[on], hi[on] = lattice[1][i], lattice[2][i], lattice[3][i]
         off = ~on
-        m_off, v_off = self.mean_var(T[off])
-        lo_off, hi[off] = bound_from_m(m_off, np.sqrt(v_off), z, T[off], self.shape)
+        m_off, lo_off, hi[off] = self._ends(T[off], z)
         j = np.clip(np.searchsorted(grid, T[off], side="right") - 1, 0, grid.size - 1)
         mean[off], lo[off] = m_off, np.maximum(lo_off, lattice[2][j])
+        return mean, lo, hi
+
+    def _ends(self, T: np.ndarray, z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The mean and the bound's two ends at horizons T (m), the low end as it is."""
+        mean, var = self.mean_var(T)
+        lo, hi = bound_from_m(mean, np.sqrt(var), z, T, self.shape)
         return mean, lo, hi
 
     def _lattice(
@@ -112,8 +115,7 @@ class Prediction:
         if cached is None or cached[0] != z or cached[1][-1] < up_to_s:
             top = max(up_to_s, _ENVELOPE_SPAN_S)
             grid = np.arange(0.0, top + _ENVELOPE_STEP_S, _ENVELOPE_STEP_S)
-            mean, var = self.mean_var(grid)
-            lo, hi = bound_from_m(mean, np.sqrt(var), z, grid, self.shape)
+            mean, lo, hi = self._ends(grid, z)
             cached = (z, grid, mean, np.maximum.accumulate(lo), hi)
             self.__dict__["_lattice_at"] = cached  # a cache, not state: the dataclass stays frozen
         return cached[1], cached[2], cached[3], cached[4]

@@ -59,6 +59,8 @@ class CarBelief:
 
     def _catch_up(self) -> None:
         """Learn the samples observed since the belief was last read, in their order."""
+        if not self._pending:
+            return
         pending, self._pending = self._pending, []
         for car_time_s, speed_mps in pending:
             h = float(self.profile.mean(car_time_s))
@@ -72,22 +74,19 @@ class CarBelief:
     @property
     def regression(self) -> BayesianLinearRegression:
         """The regression, having learned every sample observed so far."""
-        if self._pending:
-            self._catch_up()
+        self._catch_up()
         return self._regression
 
     @property
     def noise_scale(self) -> NoiseScale | None:
         """The learned noise scale, up to the last observation (None: the paper's model)."""
-        if self._pending:
-            self._catch_up()
+        self._catch_up()
         return self._noise_scale
 
     @property
     def samples(self) -> list[tuple[float, float]]:
         """(θ̇_h, θ̇_meas) of every sample learned so far (m/s)."""
-        if self._pending:
-            self._catch_up()
+        self._catch_up()
         return self._samples
 
     @property

@@ -88,7 +88,7 @@ class TrackedCar:
                 event=event,
             )
             return self.last
-        res = sim.vehicle.getSubscriptionResults(self.vehicle_id) if results is None else results
+        res = self._subscription(sim, results)
         theta, scale = self.tracker.locate(
             res[tc.VAR_LANE_ID], res[tc.VAR_LANEPOSITION], res[tc.VAR_DISTANCE]
         )
@@ -121,6 +121,10 @@ class TrackedCar:
             pass
         return True
 
+    def _subscription(self, sim: Any, results: Any) -> Any:
+        """This step's subscription results of the car: `results` when given, else asked."""
+        return sim.vehicle.getSubscriptionResults(self.vehicle_id) if results is None else results
+
     def fault_event(
         self, sim: Any, arrived: Any = None, teleported: Any = None, results: Any = None
     ) -> str:
@@ -135,7 +139,7 @@ class TrackedCar:
         if self.vehicle_id in teleported:
             return "teleported"
         # A removed vehicle's subscription comes back empty: no need to scan every vehicle id.
-        res = sim.vehicle.getSubscriptionResults(self.vehicle_id) if results is None else results
+        res = self._subscription(sim, results)
         if not res or not res.get(tc.VAR_LANE_ID):
             return "removed"
         return ""
