@@ -528,3 +528,30 @@ def test_psi_read_from_its_lattice_is_the_computed_psi_bit_for_bit(name):
         if rng.random() < 0.5:
             t = np.concatenate([t, rng.uniform(-5.0, 310.0, 20)])
         assert np.array_equal(table.cumulative(t), table._at(t, table._cum))
+
+
+def test_polynomial_basis_degree_one_is_the_power_formula_bit_for_bit():
+    """Degree 1 writes [1, h] directly: the same numbers as h ** [0, 1], NaN and inf too."""
+    h = np.array([-7.25, -0.0, 0.0, 1e-300, 3.0, 1e300, np.inf, -np.inf, np.nan])
+    np.testing.assert_array_equal(PolynomialBasis(1).phi(h), h[:, None] ** np.arange(2))
+    assert PolynomialBasis(1).phi(h).shape == (h.size, 2)
+
+
+@pytest.mark.parametrize("name", list(BASES_FOR_PSI))
+def test_psi_inside_its_grid_is_the_general_formula_bit_for_bit(name):
+    """Times all inside the grid skip the before/after selections: the same numbers as the
+    general branch, which one time outside the grid forces; one time is kept, as a copy."""
+    rng = np.random.default_rng(11)
+    t_tab = np.arange(0.0, 400.0)
+    prof = TabulatedProfile(t_tab, rng.uniform(2.0, 15.0, t_tab.size))
+    table = make_psi(BASES_FOR_PSI[name], prof, horizon_s=300.0, step_s=1.0)
+    for _ in range(30):
+        t = rng.uniform(0.0, 300.0, int(rng.integers(1, 80)))
+        t[0] = table.t_grid_s[-1] if rng.random() < 0.3 else t[0]  # the last knot: inside
+        general = table._at(np.concatenate([t, [-2.0]]), table._cum)[:-1]
+        assert np.array_equal(table._at(t, table._cum), general)
+    first = table.cumulative(123.4)
+    np.testing.assert_array_equal(first, table._at_scalar(123.4))
+    first[:] = 0.0  # the caller's copy: the kept value is not touched
+    np.testing.assert_array_equal(table.cumulative(123.4), table._at_scalar(123.4))
+    np.testing.assert_array_equal(table.cumulative(50.0), table._at_scalar(50.0))

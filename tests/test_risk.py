@@ -16,6 +16,7 @@ from rdv_sumo.core.risk import (
     confidence_bound_m,
     decide,
     look_ahead_fires,
+    meeting_energies_J,
     meeting_energy_J,
     worst_case,
 )
@@ -220,6 +221,34 @@ def test_meeting_energy_is_the_cheapest_flyable_meeting(speed):
     want = _brute_meeting_J(x1, t1, theta_at)
     assert got == pytest.approx(want, rel=2e-3)
     assert got <= want * (1 + 1e-9) + 0.5  # never cheaper than a flyable meeting by more
+
+
+def test_several_trajectories_at_once_are_each_alone_bit_for_bit():
+    """The batched search (one coarse pass, every fine grid in one pass, each trajectory's
+    least cost read from its own block) gives each trajectory what it gives alone; one that
+    cannot be caught stays inf, and the one after it keeps its own block."""
+    x1, t1 = np.array([420.0, 30.0]), 5.0
+    starts = np.array([40.0, 100.0, 300.0, 60.0])
+    speeds = np.array([6.0, 15.0, 2.0, 9.0])  # the second runs away on p(θ) = (θ, θ)
+
+    def thetas_at(T):
+        return starts[:, None] + speeds[:, None] * np.asarray(T)[None, :]
+
+    together = meeting_energies_J(x1, t1, thetas_at, 4, np.zeros(2), ROAD, UAS_CFG, 200.0, 1.0)
+    for w in range(4):
+        alone = meeting_energy_J(
+            x1,
+            t1,
+            lambda T, w=w: starts[w] + speeds[w] * np.asarray(T),
+            np.zeros(2),
+            ROAD,
+            UAS_CFG,
+            200.0,
+            1.0,
+        )
+        assert together[w] == alone
+    assert np.isinf(together[1]) and np.isfinite(together[[0, 2, 3]]).all()
+    assert len(set(together[[0, 2, 3]].tolist())) == 3
 
 
 def test_a_car_the_uas_cannot_catch_has_no_flyable_meeting():

@@ -60,7 +60,13 @@ class PolynomialBasis:
         return self.degree + 1
 
     def phi(self, h: np.ndarray | float) -> np.ndarray:
-        return np.atleast_1d(np.asarray(h, dtype=float))[:, None] ** np.arange(self.dim)
+        hh = np.atleast_1d(np.asarray(h, dtype=float))
+        if self.degree == 1:  # [h⁰, h¹] is [1, h] exactly (pow(x, 0) = 1, pow(x, 1) = x)
+            out = np.empty((hh.size, 2))
+            out[:, 0] = 1.0
+            out[:, 1] = hh
+            return out
+        return hh[:, None] ** np.arange(self.dim)
 
     def phi_ca(self, h: ca.SX) -> ca.SX:
         return ca.vertcat(*[h**k for k in range(self.dim)])
@@ -311,6 +317,13 @@ class QuadraturePsi:
     def _at(self, t: np.ndarray, cum: np.ndarray) -> np.ndarray:
         grid, h = self.t_grid_s, self._h
         k = np.minimum(np.maximum(np.searchsorted(grid, t, side="right") - 1, 0), len(grid) - 2)
+        if t.size and grid[0] <= t.min() and t.max() <= grid[-1]:
+            # All inside the grid (the usual case): the branch below without its selections,
+            # which would all pick the inside values.
+            start = grid[k]
+            dt = t - start
+            h_start = h[k]
+            return cum[k] + self._segment_integral(h_start, h_start + self._slope[k] * dt, dt)
         before = t < grid[0]
         after = t > grid[-1]
         k = np.where(after, len(grid) - 1, k)
@@ -340,7 +353,14 @@ class QuadraturePsi:
 
     def cumulative(self, t_s: np.ndarray | float) -> np.ndarray:
         if isinstance(t_s, float | int):
-            return self._at_scalar(float(t_s))
+            # One time is asked several times a step (the plan's parameters, the prediction,
+            # the guess: the car's clock now): the last one is kept (a cache, not state).
+            t = float(t_s)
+            last = self.__dict__.get("_last_scalar")
+            if last is None or last[0] != t:
+                last = (t, self._at_scalar(t))
+                self.__dict__["_last_scalar"] = last
+            return last[1].copy()
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         if t.ndim != 1 or t.size < _LATTICE_MIN_ASK:
             return self._at(t, self._cum)

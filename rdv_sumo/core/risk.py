@@ -9,6 +9,8 @@ along each end of the bound and then land (`meeting_energy_J`).
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -190,31 +192,48 @@ def meeting_energies_J(
     first, last = t1_s + dwell_s, horizon_s - dwell_s
     if last < first:
         return best
-    # Fine where meetings are cheap (soon after the PNR), sparse out to the horizon.
-    near = min(last, first + _NEAR_S)
-    coarse = np.unique(
-        np.concatenate([np.arange(first, near, _COARSE_S), np.arange(near, last, _FAR_S), [last]])
-    )
+    near, coarse = _coarse_times_s(first, last)
     c = cost(coarse, thetas_at(coarse))
     ks = np.argmin(c, axis=1)
     fine_T, which = [], []
-    for w, k in enumerate(ks):
-        if not np.isfinite(c[w, k]):
+    for w, k in enumerate(ks.tolist()):
+        ck = float(c[w, k])
+        if not math.isfinite(ck):
             continue
-        best[w] = c[w, k]
-        step = _COARSE_S if coarse[k] < near else _FAR_S
-        fine = np.arange(max(first, coarse[k] - step), min(last, coarse[k] + step), _FINE_S)
-        fine_T.append(fine)
-        which.append(np.full(fine.size, w))
+        best[w] = ck
+        at = float(coarse[k])
+        step = _COARSE_S if at < near else _FAR_S
+        fine = np.arange(max(first, at - step), min(last, at + step), _FINE_S)
+        if fine.size:
+            fine_T.append(fine)
+            which.append(w)
     if fine_T:
         # Every trajectory's fine grid in one pass (elementwise, so the same numbers), each
-        # trajectory read on its own grid.
-        T_all, owner = np.concatenate(fine_T), np.concatenate(which)
+        # trajectory read on its own grid; the grids follow one another, so each one's least
+        # cost is one reduceat block (fmin: a NaN block keeps the coarse best, as min() did).
+        sizes = [f.size for f in fine_T]
+        T_all = np.concatenate(fine_T)
+        owner = np.repeat(which, sizes)
         fine_theta = thetas_at(T_all)[owner, np.arange(T_all.size)]
         c_fine = cost(T_all, fine_theta)
-        for w in set(owner.tolist()):
-            best[w] = min(best[w], c_fine[owner == w].min())
+        starts = np.concatenate([[0], np.cumsum(sizes[:-1])]).astype(np.intp)
+        best[which] = np.fmin(best[which], np.minimum.reduceat(c_fine, starts))
     return best
+
+
+@functools.lru_cache(maxsize=64)
+def _coarse_times_s(first_s: float, last_s: float) -> tuple[float, np.ndarray]:
+    """The coarse meeting times from `first_s` to `last_s` (s): fine where meetings are cheap
+    (soon after the PNR), sparse out to the horizon; and where the sparse part starts (s).
+    The same few spans come back step after step: made once each (read-only)."""
+    near = min(last_s, first_s + _NEAR_S)
+    coarse = np.unique(
+        np.concatenate(
+            [np.arange(first_s, near, _COARSE_S), np.arange(near, last_s, _FAR_S), [last_s]]
+        )
+    )
+    coarse.flags.writeable = False
+    return near, coarse
 
 
 def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> WorstCase:
