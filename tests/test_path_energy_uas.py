@@ -85,6 +85,22 @@ def test_polyline_positions_and_tangents_by_hand():
     np.testing.assert_allclose(p.position(125.0), [100.0, 25.0])  # scalar input
 
 
+def test_polyline_one_theta_is_the_array_formula_bit_for_bit():
+    """One θ (a float) takes float arithmetic, the array form's operations in its order: the
+    same position and tangent to the last bit, before, on, between and past the vertices."""
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        path = PolylinePath(np.cumsum(rng.normal(0.0, 30.0, (int(rng.integers(2, 40)), 2)), 0))
+        end = path.length_m
+        thetas = [*rng.uniform(-40.0, end + 40.0, 30), *path.arc_lengths_m, math.inf, math.nan]
+        for theta in thetas:
+            one = float(theta)
+            as_array = np.array(one)
+            np.testing.assert_array_equal(path.position(one), path.position(as_array))
+            np.testing.assert_array_equal(path.tangent(one), path.tangent(as_array))
+            assert path.position(one).shape == path.tangent(one).shape == (2,)
+
+
 def test_polyline_drops_repeated_points_and_validates():
     p = PolylinePath(np.array([[0.0, 0.0], [0.0, 0.0], [3.0, 4.0], [3.0, 4.0], [3.0, 10.0]]))
     assert len(p.points_m) == 3

@@ -7,7 +7,10 @@ planner, so the planner and the world use one and the same geometry.
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol
 
 import casadi as ca
@@ -113,6 +116,8 @@ class PolylinePath:
         return idx, theta - self._s[idx]
 
     def position(self, theta_m: np.ndarray | float) -> np.ndarray:
+        if isinstance(theta_m, float | int):
+            return np.array(self._scalar_position(float(theta_m)))
         theta = np.asarray(theta_m, dtype=float)
         idx, local = self._segment(theta)
         p0, p1 = self.points_m[idx], self.points_m[idx + 1]
@@ -120,9 +125,31 @@ class PolylinePath:
         return p0 + (p1 - p0) * (local[..., None] / seg_len)
 
     def tangent(self, theta_m: np.ndarray | float) -> np.ndarray:
+        if isinstance(theta_m, float | int):
+            (x0, y0), (x1, y1) = self._scalar_segment(float(theta_m))[1:]
+            dx, dy = x1 - x0, y1 - y0
+            norm = math.sqrt(dx * dx + dy * dy)  # np.linalg.norm's sum of squares, in order
+            return np.array([dx / norm, dy / norm])
         idx, _ = self._segment(np.asarray(theta_m, dtype=float))
         d = self.points_m[idx + 1] - self.points_m[idx]
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    # One θ at a time (a car's lane, a pursuit step: many small calls) in float arithmetic:
+    # the operations of the array forms above, in their order, so the same numbers.
+    @cached_property
+    def _lists(self) -> tuple[list[float], list[tuple[float, float]]]:
+        return self._s.tolist(), [tuple(p) for p in self.points_m.tolist()]
+
+    def _scalar_segment(self, theta: float) -> tuple[int, tuple[float, float], tuple[float, float]]:
+        s, pts = self._lists
+        idx = min(max(bisect.bisect_right(s, theta) - 1, 0), len(s) - 2)
+        return idx, pts[idx], pts[idx + 1]
+
+    def _scalar_position(self, theta: float) -> tuple[float, float]:
+        idx, (x0, y0), (x1, y1) = self._scalar_segment(theta)
+        s = self._lists[0]
+        f = (theta - s[idx]) / (s[idx + 1] - s[idx])
+        return x0 + (x1 - x0) * f, y0 + (y1 - y0) * f
 
     def project(self, xy_m: np.ndarray) -> tuple[float, float]:
         """Closest point on the polyline to `xy_m`: (θ (m), signed lateral offset (m), left > 0)."""
