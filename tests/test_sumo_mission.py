@@ -3,6 +3,7 @@ faults recorded in summary.json.  No mock of SUMO anywhere."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -14,7 +15,7 @@ import pytest
 
 from rdv_sumo.cli.main import main
 from rdv_sumo.core.shape import ResidualShape
-from rdv_sumo.mission.build import make_world, run_scenario
+from rdv_sumo.mission.build import build_mission, load_profile, make_world, run_scenario
 from rdv_sumo.mission.scenario import load_scenario
 from rdv_sumo.outputs import summary_json
 
@@ -222,3 +223,57 @@ def test_uas_positions_may_be_given_as_lon_lat(berlin):
     s_xy = run_scenario(berlin, 0).summary
     assert s_geo["outcome"] == s_xy["outcome"] and s_geo["decision"] == s_xy["decision"]
     assert s_geo["final_position_m"] == pytest.approx([x, y], abs=1.0)
+
+
+def _flown_step_by_step(scenario, seed, before_each_step):
+    """Fly one mission as the fleet's clock does, calling `before_each_step(mission)` before
+    every step; the mission, ended."""
+    world = make_world(scenario, seed)
+    try:
+        mission = build_mission(scenario, world, load_profile(scenario, world))
+        obs = world.reset()
+        for _ in range(scenario.mission.warmup_steps):
+            obs = world.step()
+            mission._learn(obs)
+        mission.start(obs)
+        while True:
+            before_each_step(mission)
+            if not mission.step():
+                return mission
+            mission.observe(world.step())
+    finally:
+        world.close()
+
+
+def test_the_risk_known_before_planning_is_the_one_the_step_logs(berlin):
+    """Before a deciding step plans, its ρ is known (the flyable worst case reads no plan): the
+    very number the step then logs, on the bound's shape or, when it decides, the decision
+    plans' own.  The robust variant's ρ reads its plan's recourse: not known before."""
+    assert berlin.risk.worst_case == "flyable"
+    seen: list[tuple[tuple[float, ...] | None, str]] = []
+
+    def note(mission):
+        seen.append((mission.risk_before_planning_J(), mission.phase))
+
+    checked = decided = 0
+    for seed in (0, 1):
+        seen.clear()
+        mission = _flown_step_by_step(berlin, seed, note)
+        for (before, phase), row in zip(seen, mission.result().log, strict=True):
+            if phase != "deciding":
+                assert before is None
+                continue
+            assert before is not None and len(before) == 2  # the calibrated shape has both
+            if not row.plan_ok:
+                continue
+            if row.rho_J == before[0]:
+                checked += 1
+            else:
+                assert row.rho_J == before[1], (row.time_s, row.rho_J, before)
+                decided += 1
+    assert checked >= 20 and decided >= 1
+
+    robust = dataclasses.replace(berlin, planner=dataclasses.replace(berlin.planner, kind="robust"))
+    answers = []
+    _flown_step_by_step(robust, 0, lambda m: answers.append(m.risk_before_planning_J()))
+    assert answers and all(a is None for a in answers)

@@ -250,40 +250,63 @@ def worst_case(ctx: RiskInputs, z: float, kind: WorstCaseKind = "flyable") -> Wo
     # Proceeding means flying from here, now: after the decision the plan's t₁ is pinned to 0
     # (the commit re-plans leave from where the UAS is), so the worst case starts here too.
     # The way through the PNR is one of the flights it considers (the robust recourse, below).
-    x0 = plan.start_m
-    pred = ctx.prediction
+    wc = flyable_worst_case(
+        plan.start_m,
+        plan.rendezvous_offset_m,
+        ctx.prediction,
+        ctx.path,
+        ctx.uas,
+        ctx.horizon_s,
+        ctx.dwell_time_s,
+        z,
+    )
+    if plan.recourse_s.size != 4:
+        return wc
+    costs = [wc.nominal_J, wc.low_J, wc.high_J]
+    # the robust plan's own recourse: exact where the grid is not
+    for k, which in ((1, 1), (2, 2)):
+        meet, t3 = float(plan.recourse_s[2 * k - 2]), float(plan.recourse_s[2 * k - 1])
+        theta = ctx.prediction.end_trajectories_m(np.array([meet]), z)[which][0]
+        x1, t1 = plan.waypoints_m[0], plan.decision_time_s
+        legs = _legs_J(x1, t1, meet, t3, theta, plan.rendezvous_offset_m, ctx.path, ctx.uas)
+        costs[k] = min(costs[k], e1 + legs)
+    return WorstCase(costs[0], costs[1], costs[2], 0.0)
 
+
+def flyable_worst_case(
+    x0_m: np.ndarray,
+    offset_m: np.ndarray,
+    prediction: Prediction,
+    path: Path,
+    uas: UASConfig,
+    horizon_s: float,
+    dwell_s: float,
+    z: float,
+) -> WorstCase:
+    """The flyable worst case from x₀ (m), now: the cheapest meeting with a car at the mean
+    and at each end of the bound, the lane `offset_m` off the route (J).  It reads no plan
+    but where it starts and the lane, so it can be known before any is made."""
     memo: dict[str, tuple[np.ndarray, tuple[np.ndarray, ...]]] = {}
 
     def trajectories(T: np.ndarray) -> tuple[np.ndarray, ...]:
         # The three trajectories share their (coarse) grid: ψ and Var once per grid.
         last = memo.get("last")
         if last is None or last[0].shape != T.shape or not np.array_equal(last[0], T):
-            memo["last"] = (T, pred.end_trajectories_m(T, z))
+            memo["last"] = (T, prediction.end_trajectories_m(T, z))
         return memo["last"][1]
 
-    costs = [
-        float(e)
-        for e in meeting_energies_J(
-            x0,
-            0.0,
-            lambda T: np.stack(trajectories(T)),
-            3,
-            plan.rendezvous_offset_m,
-            ctx.path,
-            ctx.uas,
-            ctx.horizon_s,
-            ctx.dwell_time_s,
-        )
-    ]
-    if plan.recourse_s.size == 4:  # the robust plan's own recourse: exact where the grid is not
-        for k, which in ((1, 1), (2, 2)):
-            meet, t3 = float(plan.recourse_s[2 * k - 2]), float(plan.recourse_s[2 * k - 1])
-            theta = trajectories(np.array([meet]))[which][0]
-            x1, t1 = plan.waypoints_m[0], plan.decision_time_s
-            legs = _legs_J(x1, t1, meet, t3, theta, plan.rendezvous_offset_m, ctx.path, ctx.uas)
-            costs[k] = min(costs[k], e1 + legs)
-    return WorstCase(costs[0], costs[1], costs[2], 0.0)
+    costs = meeting_energies_J(
+        x0_m,
+        0.0,
+        lambda T: np.stack(trajectories(T)),
+        3,
+        offset_m,
+        path,
+        uas,
+        horizon_s,
+        dwell_s,
+    )
+    return WorstCase(float(costs[0]), float(costs[1]), float(costs[2]), 0.0)
 
 
 def _legs_J(
@@ -325,6 +348,13 @@ RiskMeasure = Callable[[WorstCase, RiskInputs, RiskConfig], float]
 RISK_MEASURES: dict[str, RiskMeasure] = {
     "downside_potential": downside_potential,
 }
+
+
+def plan_free_rho_J(wc: WorstCase, config: RiskConfig) -> float | None:
+    """ρ (J) of a flyable worst case under a measure that reads the worst case alone (the
+    downside potential), known before any plan is made; None for a measure that may read the
+    plan."""
+    return wc.rho_J if config.measure == "downside_potential" else None
 
 
 def look_ahead_fires(margin_J: float, previous_margin_J: float | None) -> bool:

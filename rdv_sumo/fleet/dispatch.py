@@ -6,9 +6,12 @@ warm-up samples, and fewer than `drones_per_car` drones are on their way to it. 
 nearest `max_candidates` candidates the drone's own planner plans the mission's first step
 (the OCP and the risk check, exactly as the mission will); among the plans that are feasible,
 not decided against and whose ρ is within the risk threshold, the cheapest (energy of legs
-1-3) wins, and that mission, already one step flown, is the one the drone flies.  The reason
-names every candidate's plan.  A car whose plan was not acceptable is planned for again for the
-same order only after a while (`REPLAN_CAR_S`): its prediction changes slowly.
+1-3) wins, and that mission, already one step flown, is the one the drone flies.  A car whose
+ρ is over the threshold before any plan is made (the flyable worst case reads no plan) is not
+planned for: no plan could make it acceptable (measured on a Berlin fleet: half the candidate
+cars, each a cold solve).  The reason names every candidate's plan.  A car whose plan was not
+acceptable is planned for again for the same order only after a while (`REPLAN_CAR_S`): its
+prediction changes slowly.
 """
 
 from __future__ import annotations
@@ -85,13 +88,22 @@ def choose(
     cars: list[str],
     mission_for: Callable[[Drone, str], Mission],
     max_risk_J: float,
-) -> tuple[Choice | None, str]:
-    """Plan the first step towards each car; the cheapest acceptable plan, or None, and why."""
+) -> tuple[Choice | None, str, int]:
+    """Plan the first step towards each car; the cheapest acceptable plan, or None, why, and
+    how many cars were planned for.  A car whose risk is over the threshold before any plan
+    is made (`Mission.risk_before_planning_J`: the ρ the step would log) is not planned for:
+    no plan could make it acceptable."""
     best: tuple[float, str, Mission] | None = None
     notes = []
+    planned = 0
     for car_id in cars:
         mission = mission_for(drone, car_id)
+        before = mission.risk_before_planning_J()
+        if before is not None and not any(math.isfinite(r) and r <= max_risk_J for r in before):
+            notes.append(f"{car_id}: rho={before[0]:.0f} J over {max_risk_J:g} J, not planned")
+            continue
         mission.step()
+        planned += 1
         plan, row = mission.last_plan, mission.result().log[-1]
         rho = row.rho_J
         if plan is None or not plan.ok:
@@ -109,7 +121,7 @@ def choose(
         if best is None or energy < best[0]:
             best = (energy, car_id, mission)
     if best is None:
-        return None, "; ".join(notes) or "no candidate car"
+        return None, "; ".join(notes) or "no candidate car", planned
     energy, car_id, mission = best
     reason = f"cheapest acceptable plan: {car_id} (E={energy:.0f} J) of [{'; '.join(notes)}]"
-    return Choice(car_id, mission, reason), reason
+    return Choice(car_id, mission, reason), reason, planned

@@ -269,7 +269,7 @@ class FleetRun:
         def from_here(drone: Drone, car_id: str) -> Mission:
             return self._mission_for(drone, car_id, here, old.uas.energy_J, old.uas.min_energy_J)
 
-        choice, why = choose(d, cars, from_here, sc.risk.max_risk_J)
+        choice, why, _ = choose(d, cars, from_here, sc.risk.max_risk_J)
         o.planned_at_s.update(dict.fromkeys(cars, self.t))
         if choice is None:
             return False
@@ -381,8 +381,8 @@ class FleetRun:
             cars = candidates(o, pool, load, fleet, recent)
             if not cars:
                 continue
-            choice, why = choose(drone, cars, self._mission_for, sc.risk.max_risk_J)
-            solved += len(cars)
+            choice, why, planned = choose(drone, cars, self._mission_for, sc.risk.max_risk_J)
+            solved += planned
             o.planned_at_s.update(dict.fromkeys(cars, self.t))
             if choice is None:
                 o.dispatch = why

@@ -39,7 +39,9 @@ from rdv_sumo.core.risk import (
     assess,
     confidence_bound_m,
     decide,
+    flyable_worst_case,
     look_ahead_fires,
+    plan_free_rho_J,
 )
 from rdv_sumo.core.spread import NoiseScale
 from rdv_sumo.core.uas import UAS, UASConfig
@@ -402,6 +404,49 @@ class Mission:
         """The summary and log of the mission so far (its outcome once `step` returned False)."""
         assert self._st is not None, "start() the mission first"
         return self._result(self._st, self._k * self.config.time_step_s, self._log)
+
+    def risk_before_planning_J(self) -> tuple[float, ...] | None:
+        """What this step's risk check will find, known before its plan is made: ρ (J) on the
+        bound, and on the decision plans' own shape when there is one (the step logs the
+        first, or the second when it decides).  None where ρ reads the plan (the robust
+        variant's recourse, the same-times worst case, a measure that may read it) and where
+        the step would not plan or finds no plan can exist (it then says why itself)."""
+        st, obs = self._st, self._obs
+        assert st is not None and obs is not None, "start() the mission first"
+        planner = self.planner
+        if (
+            st.phase != "deciding"
+            or not obs.car_active
+            or self.risk.worst_case != "flyable"
+            or "recourse" in planner.problem.decision.names
+        ):
+            return None
+        inputs = self._inputs(obs)
+        if planner.out_of_reach(inputs) is not None:
+            return None
+        prediction = planner.prediction(inputs)
+        shape = prediction.shape
+        predictions = [prediction]
+        if shape is not None and shape.decision is not None:
+            predictions.append(replace(prediction, shape=shape.decision))
+        cfg = planner.config
+        rhos = []
+        for pred in predictions:
+            wc = flyable_worst_case(
+                np.asarray(inputs.uas_xy_m, dtype=float),
+                np.asarray(inputs.rendezvous_offset_m, dtype=float),
+                pred,
+                self.world.path,
+                self.uas_config,
+                cfg.horizon_s,
+                cfg.dwell_time_s,
+                self.risk.confidence_z,
+            )
+            rho = plan_free_rho_J(wc, self.risk)
+            if rho is None:
+                return None
+            rhos.append(rho)
+        return tuple(rhos)
 
     # -- the phases: each reads the observation, updates the state, returns what it planned ----
     def _deciding(self, obs: Observation, t: float, st: _State) -> tuple[Plan | None, float]:
