@@ -158,3 +158,11 @@ def test_block_drawn_noise_is_the_generators_own_sequence():
     have = np.concatenate([buffered.standard_normal(2) for _ in range(20)])
     np.testing.assert_array_equal(have, want)
     assert buffered.standard_normal(9).size == 9  # more than a block at once
+    # two at a time as floats, mixed with arrays: still the generator's own sequence
+    mixed = BufferedNormals(np.random.default_rng(5), block=5)
+    reference = np.random.default_rng(5).standard_normal(60)
+    drawn: list[float] = []
+    for k in range(20):
+        drawn.extend(mixed.two() if k % 3 else mixed.standard_normal(1).tolist())
+    assert all(type(v) is float for v in drawn)
+    np.testing.assert_array_equal(drawn, reference[: len(drawn)])

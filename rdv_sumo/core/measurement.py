@@ -20,23 +20,34 @@ class Normals(Protocol):
 class BufferedNormals:
     """The standard normals of `rng`, drawn `block` at a time: the same sequence as drawing
     them a few per call (numpy's Generator fills an array one draw after the other), for one
-    call per block instead of one per observation (a fleet observes hundreds of cars a step)."""
+    call per block instead of one per observation (a fleet observes hundreds of cars a step).
+    The block is kept as Python floats (the same numbers): a car's two draws a step are read
+    without making arrays (`two`)."""
 
     def __init__(self, rng: np.random.Generator, block: int = 256) -> None:
         self._rng, self._block = rng, block
-        self._buf = np.empty(0)
+        self._buf: list[float] = []
         self._i = 0
+
+    def _ensure(self, size: int) -> None:
+        if self._i + size > len(self._buf):
+            fresh = self._rng.standard_normal(max(self._block, size)).tolist()
+            self._buf = self._buf[self._i :] + fresh
+            self._i = 0
 
     def standard_normal(self, size: int) -> np.ndarray:
         """The next `size` normals."""
-        if self._i + size > self._buf.size:
-            self._buf = np.concatenate(
-                [self._buf[self._i :], self._rng.standard_normal(max(self._block, size))]
-            )
-            self._i = 0
-        out = self._buf[self._i : self._i + size]
+        self._ensure(size)
+        out = np.array(self._buf[self._i : self._i + size])
         self._i += size
         return out
+
+    def two(self) -> tuple[float, float]:
+        """The next two normals, as floats."""
+        self._ensure(2)
+        i = self._i
+        self._i = i + 2
+        return self._buf[i], self._buf[i + 1]
 
 
 @dataclass(frozen=True)
@@ -55,6 +66,12 @@ class MeasurementModel:
     def measure(self, theta_m: float, theta_dot_mps: float, rng: Normals) -> tuple[float, float]:
         """Noisy (θ, θ̇); always draws two normals so the random stream does not depend on σ."""
         e_pos, e_speed = rng.standard_normal(2)
+        return self.measured(theta_m, theta_dot_mps, float(e_pos), float(e_speed))
+
+    def measured(
+        self, theta_m: float, theta_dot_mps: float, e_pos: float, e_speed: float
+    ) -> tuple[float, float]:
+        """(θ, θ̇) with the standard normals `e_pos`, `e_speed` drawn for them (m, m/s)."""
         return (
             theta_m + self.position_noise_std_m * e_pos,
             theta_dot_mps + self.speed_noise_std_mps * e_speed,

@@ -93,10 +93,14 @@ class TrackedCar:
             res[tc.VAR_LANE_ID], res[tc.VAR_LANEPOSITION], res[tc.VAR_DISTANCE]
         )
         theta_dot = float(res[tc.VAR_SPEED]) * scale
-        theta_meas, theta_dot_meas = self.measurement.measure(theta, theta_dot, self.noise_rng)
+        theta_meas, theta_dot_meas = self.measurement.measured(
+            theta, theta_dot, *self.noise_rng.two()
+        )
         x, y = res[tc.VAR_POSITION]
         # GNSS-like: the same position noise on x and y, from a stream of its own.
-        ex, ey = self.measurement.position_noise_std_m * self.xy_noise_rng.standard_normal(2)
+        nx, ny = self.xy_noise_rng.two()
+        std = self.measurement.position_noise_std_m
+        ex, ey = std * nx, std * ny
         self.last = Observation(
             world_time_s=time_s,
             car_time_s=time_s - self.depart_time_s,
