@@ -555,3 +555,23 @@ def test_psi_inside_its_grid_is_the_general_formula_bit_for_bit(name):
     first[:] = 0.0  # the caller's copy: the kept value is not touched
     np.testing.assert_array_equal(table.cumulative(123.4), table._at_scalar(123.4))
     np.testing.assert_array_equal(table.cumulative(50.0), table._at_scalar(50.0))
+
+
+def test_table_sizes_are_known_before_the_tables_are_made():
+    """A route's and Ψ's tables are made at their first use; their sizes (the problem's
+    shape) are known before, and are the sizes of the tables then made."""
+    from rdv_sumo.core.path import PolylinePath
+
+    rng = np.random.default_rng(4)
+    for _ in range(6):
+        road = PolylinePath(np.cumsum(rng.normal(0.0, 80.0, (int(rng.integers(2, 30)), 2)), 0))
+        size = road.table_size
+        assert "table" not in road.__dict__
+        assert road.table.size == size
+    for knots in (np.arange(0.0, 400.0), np.array([0.0, 3.5, 7.0, 10.0, 40.0, 41.5, 400.0])):
+        prof = TabulatedProfile(knots, rng.uniform(2.0, 15.0, knots.size))
+        for basis in BASES_FOR_PSI.values():
+            table = make_psi(basis, prof, horizon_s=300.0, step_s=1.0)
+            size = table.table_size
+            assert "table" not in table.__dict__
+            assert table.table.size == size

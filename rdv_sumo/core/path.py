@@ -16,7 +16,7 @@ from typing import Protocol
 import casadi as ca
 import numpy as np
 
-from rdv_sumo.core.piecewise import UniformCubic, capacity_for, evaluate_ca
+from rdv_sumo.core.piecewise import UniformCubic, capacity_for, evaluate_ca, table_size
 
 
 class Path(Protocol):
@@ -34,6 +34,10 @@ class Path(Protocol):
     @property
     def table(self) -> np.ndarray:
         """The numbers `position_ca` reads from its `table` argument (empty if none)."""
+
+    @property
+    def table_size(self) -> int:
+        """`table.size`, known without making the table."""
 
     def position_ca(self, theta: ca.SX, table: ca.SX | None = None) -> ca.SX:
         """p(θ) as a smooth CasADi expression (2×1); with `table` (a symbol of `table.size`)
@@ -65,6 +69,10 @@ class LinePath:
     def table(self) -> np.ndarray:
         return np.zeros(0)  # a handful of constants
 
+    @property
+    def table_size(self) -> int:
+        return 0
+
     def position_ca(self, theta: ca.SX, table: ca.SX | None = None) -> ca.SX:
         return ca.DM(self.origin_m) + theta * ca.DM(self.direction)
 
@@ -83,7 +91,6 @@ class PolylinePath:
     points_m: np.ndarray
     spline_spacing_m: float = 5.0
     _s: np.ndarray = field(init=False, repr=False)
-    _table: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points_m, dtype=float)
@@ -97,7 +104,6 @@ class PolylinePath:
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
         object.__setattr__(self, "points_m", pts)
         object.__setattr__(self, "_s", s)
-        object.__setattr__(self, "_table", self._build_table())
 
     @property
     def length_m(self) -> float:
@@ -164,8 +170,14 @@ class PolylinePath:
         cross = d[i, 0] * (p[1] - a[i, 1]) - d[i, 1] * (p[0] - a[i, 0])
         return float(self._s[i] + u[i] * np.sqrt(seg_len2[i])), float(np.copysign(dist[i], cross))
 
-    def _build_table(self) -> np.ndarray:
-        n = max(4, int(np.ceil(self.length_m / self.spline_spacing_m)) + 1)
+    def _spline_knots(self) -> int:
+        return max(4, int(np.ceil(self.length_m / self.spline_spacing_m)) + 1)
+
+    @cached_property
+    def table(self) -> np.ndarray:
+        """L, p(0) and the tangent there, p(L) and the tangent there, the spline's table.  Made
+        at its first use: only a route some drone plans on needs it (a cache, not state)."""
+        n = self._spline_knots()
         grid = np.linspace(0.0, self.length_m, n)
         # Flattened column-major values as casadi.interpolant expects for vector outputs.
         spline = ca.interpolant("road", "bspline", [grid], self.position(grid).ravel(order="C"))
@@ -175,13 +187,12 @@ class PolylinePath:
         return np.concatenate([*ends, cubic.table(capacity_for(cubic.intervals))])
 
     @property
-    def table(self) -> np.ndarray:
-        """L, p(0) and the tangent there, p(L) and the tangent there, the spline's table."""
-        return self._table
+    def table_size(self) -> int:
+        return _ENDS + table_size(capacity_for(self._spline_knots() - 1), 2)
 
     def position_ca(self, theta: ca.SX, table: ca.SX | None = None) -> ca.SX:
         if table is None:  # the numbers written in (`core.piecewise.evaluate_ca`)
-            table = self._table
+            table = self.table
             length, p0, d0, p1, d1 = (
                 float(table[0]),
                 *(ca.DM(table[1 + 2 * i : 3 + 2 * i]) for i in range(4)),

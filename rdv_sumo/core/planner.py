@@ -291,6 +291,7 @@ class RendezvousPlanner:
             for flag, b in self._bounds.items()
         }
         self._buffer_bounds: bool | None = None  # which bounds the SQP buffers hold
+        self._tables_due: tuple[tuple[slice, Path | Psi], ...] = ()  # see `fork`
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._warm_committed = False
         self._warm_time_s = 0.0
@@ -331,6 +332,8 @@ class RendezvousPlanner:
         that never change between solves are filled once, in `_p_template`).  With `out` (an
         array already holding the template) only the blocks that change are written, in
         place: the tables are most of p."""
+        if self._tables_due:
+            self._write_tables()
         post, sl = inputs.posterior, self._p_slices
         p = self._p_template.copy() if out is None else out
         p[sl["w_energy"]] = self._p_template[sl["w_energy"]]
@@ -652,17 +655,21 @@ class RendezvousPlanner:
         fork._p_template[self._p_slices["s_land"]] = uas.landing_m
         fork._p_template[self._p_slices["s_abort"]] = uas.abort_m
         moved = False
+        due = list(self._tables_due)
         for name, new in (("path", path), ("psi", psi)):
             if new is None or new is getattr(self, name):
                 continue
             block = self._p_slices[f"{name}_table"]
-            if new.table.size != block.stop - block.start:
+            if new.table_size != block.stop - block.start:
                 raise ValueError(f"this problem holds a {name} table of another size")
-            if new.table.size == 0:
+            if new.table_size == 0:
                 raise ValueError(f"this problem has its {name} written in as constants")
             setattr(fork, name, new)
-            fork._p_template[block] = new.table
+            # written in at the first solve: a fleet forks onto many routes it never plans on,
+            # and a route's tables take longer to make than anything else about it
+            due = [(b, src) for b, src in due if b != block] + [(block, new)]
             moved = True
+        fork._tables_due = tuple(due)
         if moved:  # its own numbers written in, at their first use
             fork._interp = _Interpreted(lambda: fork.build(tables_as_parameters=False), self.config)
         # Buffers of its own: a buffer's bounds are tracked per planner (`_buffer_bounds`).
@@ -675,6 +682,16 @@ class RendezvousPlanner:
         fork._buffer_bounds = None
         fork.reset()
         return fork
+
+    def _write_tables(self) -> None:
+        """Write the route's and Ψ's tables that `fork` left for the first solve into p (the
+        template and the fast solver's buffer)."""
+        due, self._tables_due = self._tables_due, ()
+        buffer = self._sqp_buffer.inputs[1]
+        for block, source in due:
+            self._p_template[block] = source.table
+            if block.stop <= buffer.size:
+                buffer[block] = source.table
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from the heuristic guess)."""

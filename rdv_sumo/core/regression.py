@@ -16,7 +16,7 @@ from typing import Protocol
 import casadi as ca
 import numpy as np
 
-from rdv_sumo.core.piecewise import UniformCubic, capacity_for, evaluate_ca
+from rdv_sumo.core.piecewise import UniformCubic, capacity_for, evaluate_ca, table_size
 from rdv_sumo.core.profile import (
     HistoricalProfile,
     LinearDecayProfile,
@@ -221,6 +221,10 @@ class Psi(Protocol):
     def table(self) -> np.ndarray:
         """The numbers `cumulative_ca` reads from its `table` argument (empty if none)."""
 
+    @property
+    def table_size(self) -> int:
+        """`table.size`, known without making the table."""
+
 
 def psi(table: Psi, t0_s: float, tf_s: np.ndarray | float) -> np.ndarray:
     """ψ(t₀, t_f) = Ψ(t_f) − Ψ(t₀), shape (n, dim)."""
@@ -251,6 +255,10 @@ class ClosedFormPsi:
     def table(self) -> np.ndarray:
         return np.zeros(0)  # the closed form is a handful of constants
 
+    @property
+    def table_size(self) -> int:
+        return 0
+
     def cumulative_ca(self, t: ca.SX, table: ca.SX | None = None) -> ca.SX:
         s, h0 = self.profile.slope, self.profile.initial_speed_mps
         if s == 0.0:
@@ -277,7 +285,6 @@ class QuadraturePsi:
     _cum: np.ndarray = field(init=False, repr=False)
     _h: np.ndarray = field(init=False, repr=False)
     _slope: np.ndarray = field(init=False, repr=False)  # dh/dt on each grid segment
-    _table: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t_grid_s, dtype=float)
@@ -292,21 +299,37 @@ class QuadraturePsi:
         # Re-origin so that Ψ(0) = 0 even if the grid starts before t = 0.
         cum -= self._at(np.array([0.0]), cum)
         object.__setattr__(self, "_cum", cum)
-        # The planner's spline of Ψ lives on a uniform grid (`core.piecewise`): this one, or,
-        # if its steps differ (a table's own knots between whole steps), one at half its
-        # typical step through the exact Ψ there (as close to Ψ near the off-grid knots, where
-        # Ψ is only C¹, as a spline with knots there: under 1 cm in θ on the tests' table).
+
+    def _spline_grid(self) -> tuple[np.ndarray, bool]:
+        """The uniform grid of the planner's spline of Ψ (`core.piecewise`), and whether it is
+        the knots' own: these, or, if their steps differ (a table's own knots between whole
+        steps), one at half their typical step through the exact Ψ there (as close to Ψ near
+        the off-grid knots, where Ψ is only C¹, as a spline with knots there: under 1 cm in θ
+        on the tests' table)."""
+        t = self.t_grid_s
         d = np.diff(t)
         if np.all(np.abs(d - d[0]) <= 1e-9 * max(1.0, abs(d[0]))):
-            grid, vals = t, cum
-        else:
-            grid = np.linspace(t[0], t[-1], int(np.ceil(2.0 * (t[-1] - t[0]) / np.median(d))) + 1)
-            vals = self._at(grid, cum)
+            return t, True
+        return np.linspace(
+            t[0], t[-1], int(np.ceil(2.0 * (t[-1] - t[0]) / np.median(d))) + 1
+        ), False
+
+    @cached_property
+    def table(self) -> np.ndarray:
+        """The grid's ends, Ψ and φ(θ̇_h) there, then the spline's table (`core.piecewise`).
+        Made at its first use: only a route some drone plans on needs it (a cache, not state)."""
+        t, h, cum = self.t_grid_s, self._h, self._cum
+        grid, own = self._spline_grid()
+        vals = cum if own else self._at(grid, cum)
         spline = ca.interpolant("psi", "bspline", [grid], vals.ravel(order="C"))
         cubic = UniformCubic.from_spline(spline, grid[0], grid[1] - grid[0], len(grid) - 1)
         ends = [[t[0], t[-1]], cum[0], cum[-1], self.basis.phi(h[0])[0], self.basis.phi(h[-1])[0]]
-        table = np.concatenate([*ends, cubic.table(capacity_for(cubic.intervals))])
-        object.__setattr__(self, "_table", table)
+        return np.concatenate([*ends, cubic.table(capacity_for(cubic.intervals))])
+
+    @property
+    def table_size(self) -> int:
+        dim = self.basis.dim
+        return 2 + 4 * dim + table_size(capacity_for(len(self._spline_grid()[0]) - 1), dim)
 
     def _segment_integral(self, h0: np.ndarray, h1: np.ndarray, dt: np.ndarray) -> np.ndarray:
         """∫ φ over segments where h goes linearly from h0 to h1 in dt, shape (n, dim)."""
@@ -388,15 +411,10 @@ class QuadraturePsi:
         )
         return float(start), self._at(t, self._cum)
 
-    @property
-    def table(self) -> np.ndarray:
-        """The grid's ends, Ψ and φ(θ̇_h) there, then the spline's table (`core.piecewise`)."""
-        return self._table
-
     def cumulative_ca(self, t: ca.SX, table: ca.SX | None = None) -> ca.SX:
         dim = self.basis.dim
         if table is None:  # the numbers written in (`core.piecewise.evaluate_ca`)
-            table = self._table
+            table = self.table
             g0, g1 = float(table[0]), float(table[1])
             ends = [ca.DM(table[2 + i * dim : 2 + (i + 1) * dim]) for i in range(4)]
         else:

@@ -117,7 +117,7 @@ class CarModels:
         if on_route is None:
             psi = make_mission_psi(self.scenario, model.profile, warmup_s=_PSI_CAR_TIME_S)
             path = model.car.path
-            shape = (path.table.size, psi.table.size)
+            shape = (path.table_size, psi.table_size)
             base = self._by_shape.get(shape) if 0 not in shape else None
             if base is not None:
                 on_route = base.fork(base.uas, path, psi)
