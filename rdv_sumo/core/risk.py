@@ -334,27 +334,31 @@ def _legs_J(
     )
 
 
-def downside_potential(wc: WorstCase, ctx: RiskInputs, config: RiskConfig) -> float:
+def downside_potential(wc: WorstCase, ctx: RiskInputs | None, config: RiskConfig) -> float:
     """ρ: the extra energy of the worse rendezvous inside the bound over the nominal one (J);
     inf when the worse end cannot be met at all."""
     return wc.rho_J
 
 
-# A measure sees the worst case (computed once per plan) and what it was computed from.
-RiskMeasure = Callable[[WorstCase, RiskInputs, RiskConfig], float]
+# A measure sees the worst case (computed once per plan) and what it was computed from (None
+# when it is asked before any plan is made: only the measures in PLAN_FREE_MEASURES are).
+RiskMeasure = Callable[[WorstCase, RiskInputs | None, RiskConfig], float]
 
 # Measures in joules, comparable with E_risk^max.  (ρ_R = Var[θ_d(T_R)], in m², is what the
 # planner minimises; it is not a decision measure.)
 RISK_MEASURES: dict[str, RiskMeasure] = {
     "downside_potential": downside_potential,
 }
+# Those that read the worst case alone, never the plan: known before a plan is made.
+PLAN_FREE_MEASURES = frozenset({"downside_potential"})
 
 
 def plan_free_rho_J(wc: WorstCase, config: RiskConfig) -> float | None:
-    """ρ (J) of a flyable worst case under a measure that reads the worst case alone (the
-    downside potential), known before any plan is made; None for a measure that may read the
-    plan."""
-    return wc.rho_J if config.measure == "downside_potential" else None
+    """ρ (J) of a flyable worst case under the configured measure when that reads the worst
+    case alone (`PLAN_FREE_MEASURES`), known before any plan is made; None otherwise."""
+    if config.measure not in PLAN_FREE_MEASURES:
+        return None
+    return float(RISK_MEASURES[config.measure](wc, None, config))
 
 
 def look_ahead_fires(margin_J: float, previous_margin_J: float | None) -> bool:
