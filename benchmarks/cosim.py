@@ -4,7 +4,10 @@ One run of missions; inside it, every `simulationStep` of SUMO is timed (bare SU
 every whole mission step (SUMO + adapter + regression + planner + risk check + UAS), on the same
 traffic states.  Medians are over the steps in which the planner runs (before the parcel is
 dropped); the planner's solves are counted per step (each planning step must make exactly one).
-`overhead_ms` is the median mission step minus the median bare step.  Each step is timed twice:
+`overhead_ms` is the median mission step minus the median bare step.  Beside it, what the one
+solve a planning step must make costs on its own (`solve_ms`: the whole `planner.solve` call,
+building the parameters and the plan included; `solver_ms`: the solver's attempts inside it, as
+the plan records them), the floor under any overhead.  Each step is timed twice:
 wall clock (the headline figures) and the thread's CPU time (`*_cpu`: what the step computes,
 without the time the process waits for a core on a shared machine).  The last line printed is
 one JSON object with the figures.
@@ -45,17 +48,24 @@ class _TimedSim:
 Times = tuple[float, float]  # (wall clock, thread CPU), s
 
 
-def timed_mission(scenario, seed: int) -> tuple[list[Times], list[Times], list[int]]:
-    """(bare SUMO step times, whole mission step times, planner solves) of each of one
-    mission's steps after the warm-up."""
+def timed_mission(
+    scenario, seed: int
+) -> tuple[list[Times], list[Times], list[int], list[tuple[float, float]]]:
+    """(bare SUMO step times, whole mission step times, planner solves, (solve call, solver)
+    times in s) of each of one mission's steps after the warm-up."""
     world = make_world(scenario, seed)
     mission = build_mission(scenario, world, load_profile(scenario, world))
     solves: list[int] = []
+    solve_s: list[tuple[float, float]] = []
     solve = mission.planner.solve
 
     def counted(*args, **kwargs):
         solves[-1] += 1
-        return solve(*args, **kwargs)
+        w0 = time.perf_counter()
+        plan = solve(*args, **kwargs)
+        call, solver = solve_s[-1]
+        solve_s[-1] = (call + time.perf_counter() - w0, solver + plan.solve_time_s)
+        return plan
 
     mission.planner.solve = counted  # type: ignore[method-assign]
     bare: list[Times] = []
@@ -72,11 +82,13 @@ def timed_mission(scenario, seed: int) -> tuple[list[Times], list[Times], list[i
         return step()
 
     solves.append(0)  # the solves of the step before the first world.step()
+    solve_s.append((0.0, 0.0))
     _mark = timed_step
 
     def timed_step_counting():
         out = _mark()
         solves.append(0)
+        solve_s.append((0.0, 0.0))
         return out
 
     world.reset, world.step = timed_reset, timed_step_counting
@@ -91,7 +103,8 @@ def timed_mission(scenario, seed: int) -> tuple[list[Times], list[Times], list[i
     # (solves[j] counts those made between world steps j and j + 1).
     whole = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(marks[warm:], marks[warm + 1 :])]
     n = min(len(whole), len(bare_mission), len(result.log) - 1)
-    return bare_mission[:n], whole[:n], solves[warm + 1 : warm + 1 + n]
+    steps = slice(warm + 1, warm + 1 + n)
+    return bare_mission[:n], whole[:n], solves[steps], solve_s[steps]
 
 
 def main() -> None:
@@ -101,18 +114,22 @@ def main() -> None:
     scenario = load_scenario(ROOT / "scenarios" / "berlin_adlershof.toml")
     bare: list[Times] = []
     whole: list[Times] = []
+    solve: list[tuple[float, float]] = []
     counts = {0: 0, 1: 0, 2: 0}
     for seed in range(args.seeds):
-        b, w, n = timed_mission(scenario, seed)
-        for bi, wi, ni in zip(b, w, n, strict=True):
+        b, w, n, s = timed_mission(scenario, seed)
+        for bi, wi, ni, si in zip(b, w, n, s, strict=True):
             counts[min(ni, 2)] += 1
             if ni == 1:  # a planning step: exactly one solve
                 bare.append(bi)
                 whole.append(wi)
+                solve.append(si)
     bare_ms = statistics.median(b[0] for b in bare) * 1e3
     whole_ms = statistics.median(w[0] for w in whole) * 1e3
     bare_cpu = statistics.median(b[1] for b in bare) * 1e3
     whole_cpu = statistics.median(w[1] for w in whole) * 1e3
+    solve_ms = statistics.median(s[0] for s in solve) * 1e3
+    solver_ms = statistics.median(s[1] for s in solve) * 1e3
     figures = {
         "steps": len(whole),
         "bare_step_ms": round(bare_ms, 4),
@@ -123,6 +140,8 @@ def main() -> None:
         "mission_step_ms_cpu": round(whole_cpu, 4),
         "ratio_cpu": round(whole_cpu / bare_cpu, 3),
         "overhead_ms_cpu": round(whole_cpu - bare_cpu, 4),
+        "solve_ms": round(solve_ms, 4),
+        "solver_ms": round(solver_ms, 4),
         "steps_with_two_solves": counts[2],  # the decision step re-plans in commit mode
     }
     print(f"Berlin-Adlershof, {args.seeds} missions, {len(whole)} planning steps")
@@ -134,6 +153,10 @@ def main() -> None:
     print(
         f"CPU time: bare {bare_cpu:.3f} ms, mission {whole_cpu:.3f} ms "
         f"({figures['ratio_cpu']:.2f}x, {figures['overhead_ms_cpu']:.3f} ms more)"
+    )
+    print(
+        f"of it the one solve: {solve_ms:.3f} ms a planner.solve call, {solver_ms:.3f} ms "
+        "in the solver"
     )
     print(
         f"medians over the {len(whole)} steps with exactly one solve; {counts[2]} step(s) with "

@@ -6,6 +6,8 @@ For every step of the fleet's clock: the SUMO step (libsumo and the cars' observ
 learning, SUMO: `fleet_step_ms`) and how many drones solved an OCP in it.  `per_mission_ms` is
 (fleet_step_ms − sumo_step_ms) / drones that solved, median over the steps in which any did;
 `realtime_factor` is simulated seconds per wall second of the clock's loop (one core).
+`solve_ms_per_mission` is the same median of the time in `planner.solve` calls alone (the
+solver, the parameters and the plan) per drone that solved: the floor under `per_mission_ms`.
 `--sizes 1,5,20,50` also runs the scenario with that many drones (spread over the depots,
 shorter order window `--size-duration`) and prints deliveries per hour for each.  The last line
 printed is one JSON object with the figures.
@@ -22,6 +24,7 @@ import statistics
 import sys
 import time
 
+from rdv_sumo.core.planner import RendezvousPlanner
 from rdv_sumo.fleet.config import load_fleet_scenario
 from rdv_sumo.fleet.run import FleetRun, with_fleet
 from rdv_sumo.mission.scenario import resolve_scenario_path
@@ -50,13 +53,34 @@ def progress(run: FleetRun) -> None:
 
 def main_run(fs, seed: int, name: str) -> dict:
     """The timed fleet run: its figures (printed, and returned for the JSON line)."""
-    t0 = time.perf_counter()
-    result = FleetRun(fs, seed, on_step=progress).run()
-    wall = time.perf_counter() - t0
+    solve_s = [0.0]  # this step's time in planner.solve so far
+    per_step: list[float] = []  # each step's, in the order of result.timings
+    solve = RendezvousPlanner.solve
+
+    def timed_solve(self, *args, **kwargs):
+        w0 = time.perf_counter()
+        try:
+            return solve(self, *args, **kwargs)
+        finally:
+            solve_s[0] += time.perf_counter() - w0
+
+    def on_step(run: FleetRun) -> None:
+        per_step.append(solve_s[0])
+        solve_s[0] = 0.0
+        progress(run)
+
+    RendezvousPlanner.solve = timed_solve  # type: ignore[method-assign]
+    try:
+        t0 = time.perf_counter()
+        result = FleetRun(fs, seed, on_step=on_step).run()
+        wall = time.perf_counter() - t0
+    finally:
+        RendezvousPlanner.solve = solve  # type: ignore[method-assign]
     s = result.summary
     steps = result.timings
-    solving = [x for x in steps if x.solved > 0]
-    per_mission = [(x.fleet_s - x.sumo_s) / x.solved for x in solving]
+    solving = [(x, sv) for x, sv in zip(steps, per_step) if x.solved > 0]
+    per_mission = [(x.fleet_s - x.sumo_s) / x.solved for x, _ in solving]
+    solve_per_mission = [sv / x.solved for x, sv in solving]
     loop_s = sum(x.fleet_s for x in steps)
     ts = fs.scenario.mission.time_step_s
     busy = [x for x in steps if x.airborne >= 50]
@@ -69,6 +93,9 @@ def main_run(fs, seed: int, name: str) -> dict:
         "sumo_step_ms": round(statistics.median(x.sumo_s for x in steps) * 1e3, 3),
         "fleet_step_ms": round(statistics.median(x.fleet_s for x in steps) * 1e3, 3),
         "per_mission_ms": round(statistics.median(per_mission) * 1e3, 3) if per_mission else None,
+        "solve_ms_per_mission": (
+            round(statistics.median(solve_per_mission) * 1e3, 3) if solve_per_mission else None
+        ),
         "fleet_step_ms_at_50": (
             round(statistics.median(x.fleet_s for x in busy) * 1e3, 3) if busy else None
         ),
@@ -92,7 +119,8 @@ def main_run(fs, seed: int, name: str) -> dict:
     )
     print(
         f"step medians: SUMO {figures['sumo_step_ms']} ms, fleet {figures['fleet_step_ms']} ms, "
-        f"per planning drone {figures['per_mission_ms']} ms; "
+        f"per planning drone {figures['per_mission_ms']} ms "
+        f"(of it in planner.solve {figures['solve_ms_per_mission']} ms); "
         f"realtime factor {figures['realtime_factor']}"
     )
     print(
