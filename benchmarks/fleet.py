@@ -8,6 +8,7 @@ learning, SUMO: `fleet_step_ms`) and how many drones solved an OCP in it.  `per_
 `realtime_factor` is simulated seconds per wall second of the clock's loop (one core).
 `solve_ms_per_mission` is the same median of the time in `planner.solve` calls alone (the
 solver, the parameters and the plan) per drone that solved: the floor under `per_mission_ms`.
+`*_at_50`: the same figures over the steps with at least 50 drones airborne.
 `--sizes 1,5,20,50` also runs the scenario with that many drones (spread over the depots,
 shorter order window `--size-duration`) and prints deliveries per hour for each.  The last line
 printed is one JSON object with the figures.
@@ -84,6 +85,7 @@ def main_run(fs, seed: int, name: str) -> dict:
     loop_s = sum(x.fleet_s for x in steps)
     ts = fs.scenario.mission.time_step_s
     busy = [x for x in steps if x.airborne >= 50]
+    per_mission_busy = [(x.fleet_s - x.sumo_s) / x.solved for x in busy if x.solved > 0]
     figures = {
         "drones": s.drones,
         "cars": s.cars,
@@ -98,6 +100,13 @@ def main_run(fs, seed: int, name: str) -> dict:
         ),
         "fleet_step_ms_at_50": (
             round(statistics.median(x.fleet_s for x in busy) * 1e3, 3) if busy else None
+        ),
+        # the targets' own reading: in the steps with >= 50 drones airborne
+        "per_mission_ms_at_50": (
+            round(statistics.median(per_mission_busy) * 1e3, 3) if per_mission_busy else None
+        ),
+        "realtime_factor_at_50": (
+            round(len(busy) * ts / sum(x.fleet_s for x in busy), 3) if busy else None
         ),
         "realtime_factor": round(len(steps) * ts / loop_s, 3) if loop_s else None,
         "wall_s": round(wall, 1),
@@ -116,6 +125,8 @@ def main_run(fs, seed: int, name: str) -> dict:
     )
     print(
         f"airborne at once: at most {s.concurrent_missions_max}; {len(busy)} steps with 50 or more"
+        f" (in them: per planning drone {figures['per_mission_ms_at_50']} ms, realtime factor "
+        f"{figures['realtime_factor_at_50']})"
     )
     print(
         f"step medians: SUMO {figures['sumo_step_ms']} ms, fleet {figures['fleet_step_ms']} ms, "
