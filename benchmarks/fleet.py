@@ -52,6 +52,16 @@ def progress(run: FleetRun) -> None:
         print(f"  t = {run.t:5.0f} s: {airborne} airborne, {open_} open", file=sys.stderr)
 
 
+def _per_planning_drone_s(step) -> float:
+    """A step's cost beyond SUMO's per drone that solved an OCP in it (s)."""
+    return (step.fleet_s - step.sumo_s) / step.solved
+
+
+def _median_ms(values_s: list[float]) -> float | None:
+    """The median of times in s, in ms (None when there are none)."""
+    return round(statistics.median(values_s) * 1e3, 3) if values_s else None
+
+
 def main_run(fs, seed: int, name: str) -> dict:
     """The timed fleet run: its figures (printed, and returned for the JSON line)."""
     solve_s = [0.0]  # this step's time in planner.solve so far
@@ -80,31 +90,25 @@ def main_run(fs, seed: int, name: str) -> dict:
     s = result.summary
     steps = result.timings
     solving = [(x, sv) for x, sv in zip(steps, per_step) if x.solved > 0]
-    per_mission = [(x.fleet_s - x.sumo_s) / x.solved for x, _ in solving]
+    per_mission = [_per_planning_drone_s(x) for x, _ in solving]
     solve_per_mission = [sv / x.solved for x, sv in solving]
     loop_s = sum(x.fleet_s for x in steps)
     ts = fs.scenario.mission.time_step_s
     busy = [x for x in steps if x.airborne >= 50]
-    per_mission_busy = [(x.fleet_s - x.sumo_s) / x.solved for x in busy if x.solved > 0]
+    per_mission_busy = [_per_planning_drone_s(x) for x in busy if x.solved > 0]
     figures = {
         "drones": s.drones,
         "cars": s.cars,
         "concurrent_missions_max": s.concurrent_missions_max,
         "steps": len(steps),
         "steps_with_50_airborne": len(busy),
-        "sumo_step_ms": round(statistics.median(x.sumo_s for x in steps) * 1e3, 3),
-        "fleet_step_ms": round(statistics.median(x.fleet_s for x in steps) * 1e3, 3),
-        "per_mission_ms": round(statistics.median(per_mission) * 1e3, 3) if per_mission else None,
-        "solve_ms_per_mission": (
-            round(statistics.median(solve_per_mission) * 1e3, 3) if solve_per_mission else None
-        ),
-        "fleet_step_ms_at_50": (
-            round(statistics.median(x.fleet_s for x in busy) * 1e3, 3) if busy else None
-        ),
+        "sumo_step_ms": _median_ms([x.sumo_s for x in steps]),
+        "fleet_step_ms": _median_ms([x.fleet_s for x in steps]),
+        "per_mission_ms": _median_ms(per_mission),
+        "solve_ms_per_mission": _median_ms(solve_per_mission),
+        "fleet_step_ms_at_50": _median_ms([x.fleet_s for x in busy]),
         # the targets' own reading: in the steps with >= 50 drones airborne
-        "per_mission_ms_at_50": (
-            round(statistics.median(per_mission_busy) * 1e3, 3) if per_mission_busy else None
-        ),
+        "per_mission_ms_at_50": _median_ms(per_mission_busy),
         "realtime_factor_at_50": (
             round(len(busy) * ts / sum(x.fleet_s for x in busy), 3) if busy else None
         ),
