@@ -4,6 +4,7 @@ and orders; writes orders.parquet, tracks.parquet, summary.json, map.png and tim
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import pandas as pd
@@ -57,9 +58,10 @@ def write_fleet_folder(out: Path, result: object, figures: bool = True) -> list[
 def cmd_fleet(args: argparse.Namespace) -> int:
     from rdv_sumo.fleet.config import load_fleet_scenario
     from rdv_sumo.fleet.run import run_fleet
-    from rdv_sumo.mission.scenario import resolve_scenario_path
+    from rdv_sumo.mission.scenario import resolve_scenario_path, with_gui
 
     fs = load_fleet_scenario(resolve_scenario_path(args.scenario))
+    fs = dataclasses.replace(fs, scenario=with_gui(fs.scenario, args.gui, args.delay))
     seed = fs.scenario.seed if args.seed is None else args.seed
     out = Path(args.out) if args.out else Path("runs") / f"{fs.name}-seed{seed}"
     result = run_fleet(fs, seed, gui=args.gui)

@@ -19,6 +19,7 @@ from rdv_sumo.mission.scenario import (
     load_scenario,
     resolve_scenario_path,
     scenario_description,
+    with_gui,
 )
 from rdv_sumo.outputs import write_run
 from rdv_sumo.shipped import shipped_scenarios
@@ -52,7 +53,7 @@ def human_summary(summary: dict) -> str:
 
 def cmd_run(args: argparse.Namespace) -> int:
 
-    scenario = load_scenario(resolve_scenario_path(args.scenario))
+    scenario = with_gui(load_scenario(resolve_scenario_path(args.scenario)), args.gui, args.delay)
     seed = scenario.seed if args.seed is None else args.seed
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-seed{seed}"
     result = run_scenario(scenario, seed, gui=args.gui)
@@ -104,6 +105,17 @@ def seed_arg(text: str) -> int:
     return seed
 
 
+def delay_arg(text: str) -> float:
+    """--delay on the command line: milliseconds in [0, 10000]."""
+    try:
+        delay = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--delay must be a number of ms, got {text!r}") from None
+    if not 0.0 <= delay <= 10000.0:
+        raise argparse.ArgumentTypeError(f"--delay must lie in [0, 10000] ms, got {text}")
+    return delay
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors: `rdv-sumo: error: …`, exit code 2."""
 
@@ -138,6 +150,15 @@ def build_parser() -> argparse.ArgumentParser:
     for module in (history, batch, report, calibrate, viz):
         module.add_cli(sub)
     fleet.add_cli(sub, seed_arg)
+    for name in ("run", "fleet"):  # the commands with --gui
+        sub.choices[name].add_argument(
+            "--delay",
+            type=delay_arg,
+            default=None,
+            metavar="MS",
+            help="with --gui: wall-clock ms per simulation step once the car has departed "
+            "(default: [sumo] gui_delay_ms, else 100 ms per simulated second)",
+        )
     for name in ("run", "history", "batch", "fleet"):  # the commands that generate SUMO demand
         sub.choices[name].add_argument(
             "--no-cache",

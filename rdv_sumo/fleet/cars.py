@@ -41,7 +41,12 @@ class CarView:
     bounds_m: tuple[float, float, float, float] | None = None
     route_edges: tuple[str, ...] = ()
 
-    def render(self, uas_xy_m: tuple[float, float], waypoints_m: list) -> None:
+    def render(
+        self,
+        uas_xy_m: tuple[float, float],
+        waypoints_m: list,
+        waiting_m: tuple[float, float] | None = None,
+    ) -> None:
         """Drawing is the fleet world's (all drones at once)."""
 
 

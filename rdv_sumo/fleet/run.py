@@ -139,6 +139,7 @@ class FleetRun:
         wall0 = time.perf_counter()
         try:
             self.models.observe(self.world.reset())
+            self.world.show_depots(self.depots)
             k = 0
             while True:
                 self.t = k * self.ts

@@ -304,6 +304,8 @@ class Mission:
         # The paper's initial data: `warmup_steps` samples, the last one taken now.  The reset
         # observation is one step older and is not learned from.
         obs = self.world.reset()
+        # The UAS waits at its depot while the car drives the warm-up (a GUI world shows both).
+        self.world.render(tuple(map(float, self.uas_config.start_m)), [])
         for _ in range(self.config.warmup_steps):
             obs = self.world.step()
             self._learn(obs)
@@ -361,9 +363,12 @@ class Mission:
         self._last_step_plan = plan
         shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
         waypoints = [tuple(map(float, w)) for w in shown.waypoints_m] if shown else []
+        waiting = None
         if st.phase == "committed" and st.hold is not None:  # the waiting point, then S_L
-            waypoints = [tuple(map(float, st.hold.point_m)), tuple(self.uas_config.landing_m)]
-        self.world.render((float(self.uas.position_m[0]), float(self.uas.position_m[1])), waypoints)
+            waiting = tuple(map(float, st.hold.point_m))
+            waypoints = [waiting, tuple(self.uas_config.landing_m)]
+        uas_xy = (float(self.uas.position_m[0]), float(self.uas.position_m[1]))
+        self.world.render(uas_xy, waypoints, waiting_m=waiting)
 
         self._k += 1  # the step [t, t + T_s] has been flown
         self._prev = (uas_prev, car_prev)

@@ -237,6 +237,23 @@ DEFAULT_SCENARIO = "berlin_adlershof"
 MAX_SEED = 2**31  # seeds are SUMO's --seed and numpy's, both happy below 2³¹
 
 
+def with_gui(scenario: Scenario, gui: bool, delay_ms: float | None) -> Scenario:
+    """The scenario as `--gui` / `--delay MS` run it: with `[sumo] gui_delay_ms` set to the
+    delay when one is given (a delay without the GUI, or for a world without one, is an
+    error that says so)."""
+    if delay_ms is None:
+        return scenario
+    if not gui:
+        raise UserError("--delay MS sets sumo-gui's pace; add --gui to watch the run")
+    if not hasattr(scenario.world_config, "gui_delay_ms"):
+        raise UserError(
+            f"--delay MS paces sumo-gui, and the {scenario.world!r} world of {scenario.name} "
+            "has no GUI; choose a SUMO scenario (see `rdv-sumo scenarios`)"
+        )
+    world_config = dataclasses.replace(scenario.world_config, gui_delay_ms=delay_ms)
+    return dataclasses.replace(scenario, world_config=world_config)
+
+
 def resolve_scenario_path(name_or_path: str | FsPath | None) -> FsPath:
     """A scenario file: a path, or the name of a shipped scenario (`rdv-sumo scenarios`);
     None means the default city map."""

@@ -57,8 +57,14 @@ class World(Protocol):
     def default_profile(self) -> HistoricalProfile:
         """A historical profile for the route when the scenario names none."""
 
-    def render(self, uas_xy_m: tuple[float, float], waypoints_m: list[tuple[float, float]]) -> None:
-        """Show the UAS and its plan (a GUI world); a no-op elsewhere."""
+    def render(
+        self,
+        uas_xy_m: tuple[float, float],
+        waypoints_m: list[tuple[float, float]],
+        waiting_m: tuple[float, float] | None = None,
+    ) -> None:
+        """Show the UAS, its plan and the point where it waits for the car (a GUI world); a
+        no-op elsewhere."""
 
     def summary(self) -> dict[str, Any]:
         """World-specific entries for summary.json (e.g. network, sumo_time_s)."""

@@ -133,7 +133,12 @@ class SyntheticWorld:
     def default_profile(self) -> HistoricalProfile:
         return self._profile
 
-    def render(self, uas_xy_m: tuple[float, float], waypoints_m: list[tuple[float, float]]) -> None:
+    def render(
+        self,
+        uas_xy_m: tuple[float, float],
+        waypoints_m: list[tuple[float, float]],
+        waiting_m: tuple[float, float] | None = None,
+    ) -> None:
         return None
 
     def summary(self) -> SyntheticReport:

@@ -273,8 +273,10 @@ class SumoWorldConfig:
     time_to_teleport_s: float = 300.0
     """SUMO teleports a car stuck this long (jam, deadlock), s; ≤ 0 disables teleporting."""
 
-    gui_delay_ms: float = 0.0
-    """Pause between steps in sumo-gui, ms (GUI runs only).  Range [0, 10000]."""
+    gui_delay_ms: float | None = None
+    """sumo-gui's pace: the least wall-clock time of one simulation step once the target car
+    has departed, ms (GUI runs only; the warm-up runs at full speed).  None: 100 ms per
+    simulated second, ten times real time.  Range [0, 10000]."""
 
     demand: DemandConfig = field(default_factory=DemandConfig)
     """`[sumo.demand]`: background traffic."""
@@ -293,7 +295,8 @@ class SumoWorldConfig:
         _check_range("sumo", "warmup_s", self.warmup_s, 0.0, 86400.0)
         if not math.isfinite(self.time_to_teleport_s):
             raise ValueError("sumo.time_to_teleport_s must be finite (≤ 0 disables teleporting)")
-        _check_range("sumo", "gui_delay_ms", self.gui_delay_ms, 0.0, 10000.0)
+        if self.gui_delay_ms is not None:
+            _check_range("sumo", "gui_delay_ms", self.gui_delay_ms, 0.0, 10000.0)
         for name, cls in (
             ("demand", DemandConfig),
             ("drivers", DriverConfig),

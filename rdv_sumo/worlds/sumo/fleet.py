@@ -12,6 +12,7 @@ dropped.  Same config and seed ⇒ the same cars, routes, drivers and observatio
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,12 +24,16 @@ from rdv_sumo.core.profile import TabulatedProfile
 from rdv_sumo.worlds.base import Observation, WorldError
 from rdv_sumo.worlds.sumo.car import TrackedCar
 from rdv_sumo.worlds.sumo.config import SumoWorldConfig
+from rdv_sumo.worlds.sumo.gui import DEPOT_RGBA
 from rdv_sumo.worlds.sumo.net import load_network
 from rdv_sumo.worlds.sumo.networks import resolve_network
 from rdv_sumo.worlds.sumo.route import RouteGeometry, build_route_geometry, draw_routes
 from rdv_sumo.worlds.sumo.world import SumoWorld
 
 CAR_PREFIX = "ride_"
+# sumo-gui shows the depots with this much of the map around each: about a typical
+# delivery's reach, so that a mission is seen from its start.
+_DEPOT_VIEW_RADIUS_M = 600.0
 # Random streams of their own, beside the SUMO world's (1-5).
 _STREAM_ROUTES, _STREAM_CARS, _STREAM_NOISE, _STREAM_XY_NOISE, _STREAM_POINTS = 11, 12, 13, 14, 15
 
@@ -166,6 +171,8 @@ class SumoFleetWorld:
         sim = self.sim
         if sim is None:
             raise WorldError("SumoFleetWorld.step() called before reset() (or after close())")
+        if self.base._view is not None:
+            self.base._view.pace()
         try:
             sim.simulationStep()
         except Exception as exc:  # libsumo raises when a subscribed car was removed
@@ -241,17 +248,22 @@ class SumoFleetWorld:
             self.sim.vehicle.unsubscribe(car_id)
         self.sim.vehicle.remove(car_id)
 
-    def render(self, drones_xy_m: dict[str, tuple[float, float]]) -> None:
-        """Draw the drones in sumo-gui as points of interest; headless it does nothing."""
-        if not self.base.gui or self.sim is None:
+    def show_depots(self, depots_m: dict[str, tuple[float, float]]) -> None:
+        """Zoom sumo-gui on the depots (with the roads around them) and mark each; headless
+        it does nothing."""
+        view = self.base._view
+        if view is None:
             return
-        poi = self.sim.poi
-        known = set(poi.getIDList())
-        for name, (x, y) in drones_xy_m.items():
-            if name in known:
-                poi.setPosition(name, x, y)
-            else:
-                poi.add(name, x, y, (0, 90, 255, 255), poiType="uas", layer=210, width=8, height=8)
+        view.focus([*depots_m.values(), *_around(depots_m.values(), _DEPOT_VIEW_RADIUS_M)])
+        view.draw_points("depot_", list(depots_m.values()), DEPOT_RGBA, 14.0)
+
+    def render(self, drones_xy_m: dict[str, tuple[float, float]]) -> None:
+        """Draw the flying drones in sumo-gui; headless it does nothing."""
+        view = self.base._view
+        if view is None:
+            return
+        for name, xy in drones_xy_m.items():
+            view.draw_drone(name, xy)
 
     def summary(self) -> dict[str, Any]:
         """The run's entries in the fleet summary."""
@@ -271,3 +283,13 @@ class SumoFleetWorld:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _around(points: Iterable[tuple[float, float]], radius_m: float) -> list[tuple[float, float]]:
+    """The corners of the square of half-side `radius_m` around each point."""
+    return [
+        (x + dx, y + dy)
+        for x, y in points
+        for dx in (-radius_m, radius_m)
+        for dy in (-radius_m, radius_m)
+    ]

@@ -46,6 +46,17 @@ from rdv_sumo.worlds.sumo.demand import (
     generate_background,
     write_driver_files,
 )
+from rdv_sumo.worlds.sumo.gui import (
+    DEPOT_RGBA,
+    PLAN_RGBA,
+    ROUTE_RGBA,
+    TARGET_CAR_RGBA,
+    WAITING_RGBA,
+    WAYPOINT_RGBA,
+    GuiView,
+    gui_args,
+    step_delay_ms,
+)
 from rdv_sumo.worlds.sumo.install import (
     sumo_binary,
     sumo_env,
@@ -67,7 +78,6 @@ TARGET_ID = "rdv_target"
 _ROUTE_ID = "rdv_target_route"
 _VEHICLE_LENGTH_M = 5.0  # SUMO's default passenger car; departPos "base" puts its back at 0
 _POSITION_EPS_M = 0.1  # SUMO inserts "base" vehicles this far beyond their length
-_GUI_MARKERS = 20
 # Independent random streams derived from the one mission seed.
 _STREAM_DRIVERS, _STREAM_ROUTE, _STREAM_NOISE, _STREAM_XY_NOISE, _STREAM_DEPART = 1, 2, 3, 4, 5
 
@@ -135,7 +145,8 @@ class SumoWorld:
         self._files: tuple[list[pathlib.Path], list[pathlib.Path]] | None = None
         self._car: TrackedCar | None = None  # the target car, from reset()
         self._time_s = 0.0
-        self._gui_ids: list[str] = []
+        self._view: GuiView | None = None  # sumo-gui's view while the GUI runs
+        self._gui_depot_shown = False  # the view is on the route and the UAS's depot
         self._gui_log: IO[str] | None = None
 
     # --- World protocol --------------------------------------------------------------------
@@ -200,6 +211,8 @@ class SumoWorld:
         """Exactly one SUMO step."""
         if self._sim is None:
             raise WorldError("SumoWorld.step() called before reset() (or after close())")
+        if self._view is not None:
+            self._view.pace()
         try:
             self._sim.simulationStep()
         except Exception as exc:  # libsumo/traci TraCIException
@@ -209,7 +222,10 @@ class SumoWorld:
                 raise WorldError(
                     f"SUMO failed during a step at t = {self._time_s:g} s: {exc}"
                 ) from None
-        return self._observe()
+        obs = self._observe()
+        if self._view is not None and obs.car_active:
+            self._view.follow(obs.car_xy_m)
+        return obs
 
     def default_profile(self, geometry: RouteGeometry | None = None) -> TabulatedProfile:
         """θ̇_h(t) from the speed limits along the route (the target car's, or `geometry`'s)
@@ -230,59 +246,29 @@ class SumoWorld:
             clock_offset_s=self.time_step_s,
         )
 
-    def render(self, uas_xy_m: tuple[float, float], waypoints_m: list[tuple[float, float]]) -> None:
-        """Draw the UAS and its plan in sumo-gui; headless it does nothing."""
-        if not self.gui or self._sim is None:
+    def render(
+        self,
+        uas_xy_m: tuple[float, float],
+        waypoints_m: list[tuple[float, float]],
+        waiting_m: tuple[float, float] | None = None,
+    ) -> None:
+        """Draw the UAS, its plan and its waiting point in sumo-gui; headless it does nothing.
+        The first call, with the UAS at its depot, zooms the view on the route and the depot."""
+        view = self._view
+        if view is None:
             return
+        uas = (float(uas_xy_m[0]), float(uas_xy_m[1]))
+        if not self._gui_depot_shown:
+            view.focus([*self._route_points(), uas])
+            view.draw_points("rdv_depot_", [uas], DEPOT_RGBA, 14.0)
+            self._gui_depot_shown = True
         points = [(float(wx), float(wy)) for wx, wy in waypoints_m]
-        self._draw_uas(float(uas_xy_m[0]), float(uas_xy_m[1]))
-        self._draw_waypoints(points)
-        self._draw_plan(points)
-
-    def _draw_uas(self, x: float, y: float) -> None:
-        if "rdv_uas" in self._gui_ids:
-            self._sim.poi.setPosition("rdv_uas", x, y)
-            return
-        self._sim.poi.add(
-            "rdv_uas", x, y, (0, 90, 255, 255), poiType="uas", layer=210, width=12, height=12
+        view.draw_drone("rdv_uas", uas)
+        view.draw_line("rdv_plan", points, PLAN_RGBA, 2.0, layer=200)
+        view.draw_points("rdv_wp_", points, WAYPOINT_RGBA, 9.0)
+        view.draw_points(
+            "rdv_wait_", [waiting_m] if waiting_m is not None else [], WAITING_RGBA, 16.0
         )
-        self._gui_ids.append("rdv_uas")
-
-    def _draw_waypoints(self, points: list[tuple[float, float]]) -> None:
-        for poi_id in [i for i in self._gui_ids if i.startswith("rdv_wp_")]:
-            self._sim.poi.remove(poi_id)
-            self._gui_ids.remove(poi_id)
-        # At most _GUI_MARKERS markers (each costs a TraCI call per step); the plan polygon
-        # shows every waypoint.
-        stride = max(1, math.ceil(len(points) / _GUI_MARKERS))
-        for i, (x, y) in enumerate(points[::stride]):
-            self._sim.poi.add(
-                f"rdv_wp_{i}",
-                x,
-                y,
-                (0, 200, 255, 200),
-                poiType="waypoint",
-                layer=205,
-                width=4,
-                height=4,
-            )
-            self._gui_ids.append(f"rdv_wp_{i}")
-
-    def _draw_plan(self, points: list[tuple[float, float]]) -> None:
-        if "rdv_plan" in self._gui_ids:
-            self._sim.polygon.remove("rdv_plan")
-            self._gui_ids.remove("rdv_plan")
-        if len(points) >= 2:
-            self._sim.polygon.add(
-                "rdv_plan",
-                points,
-                (0, 200, 255, 255),
-                fill=False,
-                polygonType="plan",
-                layer=200,
-                lineWidth=1.5,
-            )
-            self._gui_ids.append("rdv_plan")
 
     def summary(self) -> SumoReport:
         """This run's entries in the mission summary."""
@@ -368,14 +354,7 @@ class SumoWorld:
         if route_files:
             args += ["--route-files", ",".join(map(str, route_files))]
         if self.gui:
-            args += [
-                "--start",
-                "true",
-                "--quit-on-end",
-                "true",
-                "--delay",
-                f"{self.config.gui_delay_ms:g}",
-            ]
+            args += gui_args(self._work_dir)
         return args
 
     def _start(self, route_files: list[pathlib.Path], additional_files: list[pathlib.Path]) -> None:
@@ -447,14 +426,16 @@ class SumoWorld:
                 "that a display is available and that sumo-gui runs on this "
                 "machine, or run without the GUI"
             ) from None
-        return traci.getConnection(label)
+        conn = traci.getConnection(label)
+        self._view = GuiView(conn, step_delay_ms(self.config.gui_delay_ms, self._dt))
+        return conn
 
     def _stop_simulation(self) -> None:
         global _running
         if self._sim is None:
             return
         sim, self._sim = self._sim, None
-        self._gui_ids = []
+        self._view, self._gui_depot_shown = None, False
         try:
             sim.close()
         except Exception:  # closing a simulation that already ended must not mask the cause
@@ -517,8 +498,8 @@ class SumoWorld:
             if TARGET_ID in self._sim.simulation.getDepartedIDList():
                 assert self._car is not None
                 self._car.departed(self._sim)
-                if self.gui:
-                    self._track_in_gui()
+                if self._view is not None:
+                    self._show_route_in_gui()
                 return
         raise WorldError(
             f"the target car could not enter edge {self.route_edges[0]!r} within "
@@ -527,11 +508,18 @@ class SumoWorld:
             "max_depart_wait_s"
         )
 
-    def _track_in_gui(self) -> None:
-        try:
-            self._sim.gui.trackVehicle("View #0", TARGET_ID)
-        except Exception:  # following the car is a convenience; views may be named otherwise
-            pass
+    def _route_points(self) -> list[tuple[float, float]]:
+        return [(float(x), float(y)) for x, y in self.geometry.path.points_m]
+
+    def _show_route_in_gui(self) -> None:
+        """The car departed: colour it, draw its route and zoom on it (on the depot too once
+        render() has shown the UAS)."""
+        assert self._view is not None
+        self._sim.vehicle.setColor(TARGET_ID, TARGET_CAR_RGBA)
+        route = self._route_points()
+        self._view.draw_line("rdv_route", route, ROUTE_RGBA, 6.0, layer=190)
+        if not self._gui_depot_shown:
+            self._view.focus(route)
 
     def _observe(self) -> Observation:
         self._time_s = float(self._sim.simulation.getTime())
