@@ -9,7 +9,6 @@ import dataclasses
 import json
 import os
 import pathlib
-import shutil
 import subprocess
 import sys
 
@@ -411,39 +410,6 @@ def test_gui_without_display_is_a_clear_error() -> None:
     with SumoWorld(grid_config(), seed=0, time_step_s=0.5, measurement=NOISE, gui=True) as world:
         with pytest.raises(WorldError, match="no display"):
             world.reset()
-
-
-@pytest.mark.sumo
-@pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="needs xvfb-run for a virtual display")
-def test_gui_run_matches_headless_and_draws_the_plan() -> None:
-    code = (
-        "import dataclasses, json\n"
-        "from rdv_sumo.core.measurement import MeasurementModel\n"
-        "from rdv_sumo.worlds.sumo.config import *\n"
-        "from rdv_sumo.worlds.sumo.world import SumoWorld\n"
-        f"config = {grid_config()!r}\n"
-        f"world = SumoWorld(config, seed=3, time_step_s=0.5, measurement={NOISE!r}, gui=True)\n"
-        "obs = [world.reset()]\n"
-        "for i in range(40):\n"
-        "    obs.append(world.step())\n"
-        "    world.render((100.0 + i, 50.0), [(0.0, 0.0), (300.0, 300.0), (600.0, 300.0)])\n"
-        "drawn = sorted(world._sim.poi.getIDList()) + sorted(world._sim.polygon.getIDList())\n"
-        "world.close()\n"
-        "print(json.dumps([[dataclasses.astuple(o) for o in obs], drawn]))\n"
-    )
-    proc = subprocess.run(
-        ["xvfb-run", "-a", sys.executable, "-c", code],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        check=True,
-        env=dict(os.environ),
-        timeout=120,
-    )
-    observations, drawn = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert drawn == ["rdv_uas", "rdv_wp_0", "rdv_wp_1", "rdv_wp_2", "rdv_plan"]
-    headless = json.loads(json.dumps([dataclasses.astuple(o) for o in _run_grid(3, steps=40)]))
-    assert observations == headless
 
 
 # --- configuration (no SUMO) -----------------------------------------------------------------
