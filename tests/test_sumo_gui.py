@@ -32,10 +32,9 @@ SCREEN = "1600x1000x24"  # larger than sumo-gui's window (gui.WINDOW_PX)
 
 
 @pytest.fixture(scope="module")
-def display(tmp_path_factory: pytest.TempPathFactory):
+def display():
     """A display for sumo-gui: DISPLAY's, else a private Xvfb (its number chosen by Xvfb)."""
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("RDV_SUMO_CACHE", str(tmp_path_factory.mktemp("net-cache")))
         if os.environ.get("DISPLAY"):
             yield os.environ["DISPLAY"]
             return
@@ -80,6 +79,14 @@ def test_a_mission_in_sumo_gui_shows_the_drone_on_the_route(display, tmp_path) -
     """The default city mission in sumo-gui: the view is on the route and the depot, and a
     screenshot has the drone's magenta X where the drone is."""
     scenario = with_gui(load_scenario(resolve_scenario_path("berlin_adlershof")), True, 0.0)
+    # A shorter warm-up and no departure jitter keep the test quick: sumo-gui draws every
+    # step of the warm-up too.
+    sumo = dataclasses.replace(
+        scenario.world_config,
+        warmup_s=60.0,
+        target=dataclasses.replace(scenario.world_config.target, depart_jitter_s=0.0),
+    )
+    scenario = dataclasses.replace(scenario, world_config=sumo)
     world = make_world(scenario, scenario.seed, gui=True)
     try:
         mission = build_mission(scenario, world, load_profile(scenario, world))
