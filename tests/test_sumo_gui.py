@@ -160,6 +160,7 @@ def test_gui_run_matches_headless_and_draws_the_plan(display) -> None:
         "rdv_wp_2",
         "rdv_plan",
         "rdv_route",
+        "rdv_target_hl0",  # the target car's ring
         "rdv_uas",
     ]
 

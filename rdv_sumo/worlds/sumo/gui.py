@@ -123,14 +123,16 @@ def follow_centre(
 
 
 def drone_shape(x: float, y: float, span_m: float) -> list[tuple[float, float]]:
-    """A quadcopter's X centred on (x, y), `span_m` from arm tip to arm tip: two crossed bars
-    of a third of the span in width, as one polygon."""
-    a, w = span_m / 2, span_m / 6
-    arm = [(w, w), (a, a - w), (a - w, a)]  # around the tip of the upper-right arm
+    """A quadcopter's X centred on (x, y), `span_m` across: two crossed diagonal bars, each
+    about a quarter of the span wide, as one polygon."""
+    a, w = span_m / 2, span_m / 5
+    # One quarter, counter-clockwise: where the lower arm side meets the x axis, the arm's
+    # square tip, and (next quarter's first point) where the upper side meets the y axis.
+    quarter = [(w, 0.0), (a, a - w), (a - w, a)]
     outline: list[tuple[float, float]] = []
-    for quarter in range(4):  # the same arm turned by 90° each time
-        c, s = math.cos(quarter * math.pi / 2), math.sin(quarter * math.pi / 2)
-        outline += [(x + px * c - py * s, y + px * s + py * c) for px, py in arm]
+    for k in range(4):  # the same arm turned by 90° each time
+        c, s = math.cos(k * math.pi / 2), math.sin(k * math.pi / 2)
+        outline += [(x + px * c - py * s, y + px * s + py * c) for px, py in quarter]
     return [(round(px, 3), round(py, 3)) for px, py in outline]
 
 
@@ -195,6 +197,12 @@ class GuiView:
             return
         self.sim.polygon.add(drone_id, shape, DRONE_RGBA, fill=True, polygonType="uas", layer=220)
         self._polygons.add(drone_id)
+
+    def mark_car(self, vehicle_id: str, rgba: tuple) -> None:
+        """Colour the car and ring it, CAR_PX across, so that it stands out of the traffic
+        (both are drawing only: SUMO's vehicle colour and highlight do not move it)."""
+        self.sim.vehicle.setColor(vehicle_id, rgba)
+        self.sim.vehicle.highlight(vehicle_id, rgba, size=1.5 * CAR_PX * self.m_per_px)
 
     def draw_line(
         self,

@@ -515,11 +515,11 @@ class SumoWorld:
         """The car departed: colour it, draw its route and zoom on it (on the depot too once
         render() has shown the UAS)."""
         assert self._view is not None
-        self._sim.vehicle.setColor(TARGET_ID, TARGET_CAR_RGBA)
         route = self._route_points()
-        self._view.draw_line("rdv_route", route, ROUTE_RGBA, 6.0, layer=190)
         if not self._gui_depot_shown:
             self._view.focus(route)
+        self._view.draw_line("rdv_route", route, ROUTE_RGBA, 6.0, layer=190)
+        self._view.mark_car(TARGET_ID, TARGET_CAR_RGBA)
 
     def _observe(self) -> Observation:
         self._time_s = float(self._sim.simulation.getTime())
