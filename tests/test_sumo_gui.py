@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from rdv_sumo.cli.main import main
 from rdv_sumo.core.measurement import MeasurementModel
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.build import build_mission, load_profile, make_world
@@ -215,3 +216,23 @@ def test_delay_needs_the_gui_and_a_sumo_world() -> None:
     with pytest.raises(UserError, match="has no GUI"):
         with_gui(load_scenario(resolve_scenario_path("paper_low_risk")), True, 250.0)
     assert dataclasses.replace(city.world_config).gui_delay_ms is None  # the default
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["run", "--delay", "50"], "add --gui"),
+        (["fleet", "berlin_fleet", "--delay", "50"], "add --gui"),
+        (["run", "paper_low_risk", "--gui", "--delay", "50"], "has no GUI"),
+        (["run", "--gui", "--delay", "-5"], "--delay must lie in [0, 10000] ms"),
+        (["run", "--gui", "--delay", "fast"], "--delay must be a number of ms"),
+    ],
+)
+def test_a_wrong_delay_is_one_line_that_says_why(argv, words, capsys) -> None:
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse's own errors
+        code = exit_.code
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("rdv-sumo: error:") and words in err and len(err.splitlines()) == 1

@@ -396,8 +396,9 @@ class SumoWorld:
             os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
         ):
             raise WorldError(
-                "sumo-gui cannot start: no display (DISPLAY is not set); run "
-                "without the GUI, or give it a display (e.g. under xvfb-run)"
+                "sumo-gui cannot start: no display (DISPLAY is not set); run without "
+                "--gui, run it on a desktop, or give it a virtual display: "
+                "`apt-get install xvfb`, then `xvfb-run -a rdv-sumo run --gui`"
             )
         assert self._work_dir is not None
         label = f"rdv-sumo-{os.getpid()}-{id(self)}"
