@@ -274,9 +274,10 @@ class SumoWorldConfig:
     """SUMO teleports a car stuck this long (jam, deadlock), s; ≤ 0 disables teleporting."""
 
     gui_delay_ms: float | None = None
-    """sumo-gui's pace: the least wall-clock time of one simulation step once the target car
-    has departed, ms (GUI runs only; the warm-up runs at full speed).  None: 100 ms per
-    simulated second, ten times real time.  Range [0, 10000]."""
+    """sumo-gui's pace: the least wall-clock time of one simulation step, ms, once the target
+    car has departed (a fleet: once its first cars are on the road); the warm-up runs at full
+    speed.  GUI runs only.  None: 100 ms per simulated second, ten times real time.
+    Range [0, 10000]; `--delay MS` sets it from the command line."""
 
     demand: DemandConfig = field(default_factory=DemandConfig)
     """`[sumo.demand]`: background traffic."""

@@ -93,6 +93,7 @@ class SumoFleetWorld:
         self._spawned = 0
         self._time_s = 0.0
         self.events: dict[str, int] = {"arrived": 0, "teleported": 0, "removed": 0}
+        self._paced = False  # sumo-gui keeps [sumo] gui_delay_ms once the fleet has started
 
     # --- the network -----------------------------------------------------------------------
 
@@ -162,8 +163,10 @@ class SumoFleetWorld:
                 depart=f"{self._time_s + math.floor(off / self.time_step_s) * self.time_step_s:.3f}"
             )
         obs: dict[str, Observation] = {}
+        self._paced = False
         for _ in range(max(1, math.ceil(self.stagger_s / self.time_step_s))):
             obs = self.step()
+        self._paced = True
         return obs
 
     def step(self) -> dict[str, Observation]:
@@ -171,7 +174,7 @@ class SumoFleetWorld:
         sim = self.sim
         if sim is None:
             raise WorldError("SumoFleetWorld.step() called before reset() (or after close())")
-        if self.base._view is not None:
+        if self._paced and self.base._view is not None:
             self.base._view.pace()
         try:
             sim.simulationStep()

@@ -19,7 +19,8 @@ VIEW_ID = "View #0"
 WINDOW_PX = (1280, 800)
 """sumo-gui's window (px): large enough to read the streets, small enough for a laptop."""
 VIEW_PX = (1270, 614)
-"""The map view inside that window: the window less sumo-gui's menu, tool and status bars."""
+"""The map view inside that window: the window less sumo-gui's menu, tool and status bars
+(as sumo-gui 1.28 lays them out; the zoom is computed for it)."""
 
 DEFAULT_MS_PER_SIM_S = 100.0
 """The pace when the scenario sets none: 100 ms of wall clock per simulated second, ten times
@@ -43,7 +44,7 @@ read, so a larger area is shown in part, following the car."""
 _MARGIN = 0.08  # of the area's larger side, around the area
 _MAX_MARKERS = 20  # waypoint markers cost a TraCI call each per step; the plan line shows all
 
-CAR_PX = 22.0  # a car's length on screen at the view's first zoom
+CAR_PX = 22.0  # a car's length on screen at the zoom `focus` sets
 _CAR_LENGTH_M = 5.0
 # One scheme per vehicle exaggeration (the view picks the one that draws a car about CAR_PX
 # long at its zoom: TraCI can switch schemes but not set the exaggeration); antialiasing off,
@@ -55,9 +56,7 @@ _SCHEME = """    <scheme name="rdv-sumo x{0}">
     </scheme>
 """
 _SETTINGS = (
-    "<viewsettings>\n"
-    + "".join(_SCHEME.format(x) for x in _EXAGGERATIONS)
-    + '    <delay value="0"/>\n</viewsettings>\n'
+    "<viewsettings>\n" + "".join(_SCHEME.format(x) for x in _EXAGGERATIONS) + "</viewsettings>\n"
 )
 
 
@@ -148,7 +147,7 @@ class GuiView:
         self._zoom_width_m: float | None = None  # zoom × the width it shows (m), a constant
         self._polygons: set[str] = set()  # drawn, by id
         self._pois: set[str] = set()
-        self._last_step = math.nan
+        self._last_step = -math.inf  # when the last paced step was due (monotonic s)
 
     # --- the view --------------------------------------------------------------------------
 
@@ -199,8 +198,8 @@ class GuiView:
         self._polygons.add(drone_id)
 
     def mark_car(self, vehicle_id: str, rgba: tuple) -> None:
-        """Colour the car and ring it, CAR_PX across, so that it stands out of the traffic
-        (both are drawing only: SUMO's vehicle colour and highlight do not move it)."""
+        """Colour the car and ring it, so that it stands out of the traffic (both are drawing
+        only: SUMO's vehicle colour and highlight do not change how it drives)."""
         self.sim.vehicle.setColor(vehicle_id, rgba)
         self.sim.vehicle.highlight(vehicle_id, rgba, size=1.5 * CAR_PX * self.m_per_px)
 
@@ -231,7 +230,8 @@ class GuiView:
     def draw_points(
         self, prefix: str, points: list[tuple[float, float]], rgba: tuple, size_px: float
     ) -> None:
-        """At most _MAX_MARKERS markers named prefix0, prefix1, …; the earlier ones go first."""
+        """At most _MAX_MARKERS markers named prefix0, prefix1, …, in place of those drawn
+        before under the prefix."""
         for poi_id in [i for i in self._pois if i.startswith(prefix)]:
             self.sim.poi.remove(poi_id)
             self._pois.discard(poi_id)
