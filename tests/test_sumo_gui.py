@@ -22,6 +22,8 @@ from PIL import Image
 from rdv_sumo.cli.main import main
 from rdv_sumo.core.measurement import MeasurementModel
 from rdv_sumo.errors import UserError
+from rdv_sumo.fleet.config import load_fleet_scenario
+from rdv_sumo.fleet.run import FleetRun, with_fleet
 from rdv_sumo.mission.build import build_mission, load_profile, make_world
 from rdv_sumo.mission.scenario import load_scenario, resolve_scenario_path, with_gui
 from rdv_sumo.worlds.sumo import gui
@@ -64,6 +66,10 @@ def display():
             proc.terminate()
             proc.wait(timeout=10)
             os.close(read_fd)  # only now: Xvfb quits when the pipe's reading end closes
+
+
+class _Seen(Exception):
+    """Stops a run once the test has seen what it needs."""
 
 
 def _drone_pixels(png: str, centre_px: tuple[float, float], radius_px: float) -> tuple[int, int]:
@@ -125,6 +131,49 @@ def test_a_mission_in_sumo_gui_shows_the_drone_on_the_route(display, tmp_path) -
     # The X of DRONE_PX covers about 400 px; the car or a marker may hide a part of it.
     assert near >= 150, f"{near} drone pixels near {centre} (of {total} in the image)"
     assert near >= 0.9 * total  # and nothing else on the map has the drone's colour
+
+
+@pytest.mark.sumo
+def test_a_fleet_in_sumo_gui_shows_every_depot_and_the_flying_drones(display, tmp_path) -> None:
+    fs = load_fleet_scenario(resolve_scenario_path("berlin_fleet"))
+    sumo = dataclasses.replace(fs.scenario.world_config, warmup_s=30.0, gui_delay_ms=0.0)
+    fs = dataclasses.replace(fs, scenario=dataclasses.replace(fs.scenario, world_config=sumo))
+    fs = with_fleet(fs, cars=20, route_pool=30, stagger_s=10.0, duration_s=40.0, drain_s=0.0)
+    fs = with_fleet(fs, order_rate_per_h=3600.0, turnaround_s=10.0)
+    shot = str(tmp_path / "fleet.png")
+    seen: dict[str, object] = {}
+
+    def on_step(run: FleetRun) -> None:
+        sim = run.world.sim
+        if "flying" in seen and "boundary" not in seen:  # the screenshot is written now
+            seen["boundary"] = sim.gui.getBoundary(gui.VIEW_ID)
+            seen["area"] = run.world.base._view.area
+            seen["polygons"] = set(sim.polygon.getIDList())
+            seen["pois"] = set(sim.poi.getIDList())
+            raise _Seen  # enough: the rest of the run is the headless fleet tests' business
+        elif "flying" not in seen and sum(d.flying for d in run.drones) >= 2:
+            # Drawn after the step that follows: take the picture a few steps on.
+            seen.setdefault("first", run.t)
+            if run.t >= seen["first"] + 5 * run.ts:
+                seen["flying"] = {d.drone_id: tuple(d.position_m) for d in run.drones if d.flying}
+                sim.gui.screenshot(gui.VIEW_ID, shot)
+
+    run = FleetRun(fs, fs.scenario.seed, gui=True, on_step=on_step)
+    with pytest.raises(_Seen):
+        run.run()
+    (bx0, by0), (bx1, by1) = seen["boundary"]
+    for x, y in run.depots.values():
+        assert bx0 < x < bx1 and by0 < y < by1
+    assert {f"depot_{i}" for i in range(len(run.depots))} <= seen["pois"]
+    assert set(seen["flying"]) <= seen["polygons"]
+    width, height = Image.open(shot).size
+    rgb = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    rows, cols = np.nonzero(np.all(rgb == np.array(gui.DRONE_RGBA[:3]), axis=2))
+    near = np.zeros(len(rows), dtype=bool)
+    for x, y in seen["flying"].values():
+        px, py = (x - bx0) / (bx1 - bx0) * width, (by1 - y) / (by1 - by0) * height
+        near |= np.hypot(cols - px, rows - py) <= gui.DRONE_PX
+    assert near.sum() >= 150 and near.sum() >= 0.9 * len(rows)
 
 
 @pytest.mark.sumo

@@ -31,9 +31,9 @@ from rdv_sumo.worlds.sumo.route import RouteGeometry, build_route_geometry, draw
 from rdv_sumo.worlds.sumo.world import SumoWorld
 
 CAR_PREFIX = "ride_"
-# sumo-gui shows the depots with this much of the map around each: about a typical
-# delivery's reach, so that a mission is seen from its start.
-_DEPOT_VIEW_RADIUS_M = 600.0
+# sumo-gui shows the depots with this much of the map around each, so that the drones are
+# seen leaving and coming back.
+_DEPOT_VIEW_RADIUS_M = 300.0
 # Random streams of their own, beside the SUMO world's (1-5).
 _STREAM_ROUTES, _STREAM_CARS, _STREAM_NOISE, _STREAM_XY_NOISE, _STREAM_POINTS = 11, 12, 13, 14, 15
 
@@ -253,11 +253,13 @@ class SumoFleetWorld:
 
     def show_depots(self, depots_m: dict[str, tuple[float, float]]) -> None:
         """Zoom sumo-gui on the depots (with the roads around them) and mark each; headless
-        it does nothing."""
+        it does nothing.  Every depot is in view however far apart they are (no car to
+        follow): the drones keep their size on screen, the cars their exaggeration."""
         view = self.base._view
         if view is None:
             return
-        view.focus([*depots_m.values(), *_around(depots_m.values(), _DEPOT_VIEW_RADIUS_M)])
+        around = _around(depots_m.values(), _DEPOT_VIEW_RADIUS_M)
+        view.focus([*depots_m.values(), *around], max_m_per_px=math.inf)
         view.draw_points("depot_", list(depots_m.values()), DEPOT_RGBA, 14.0)
 
     def render(self, drones_xy_m: dict[str, tuple[float, float]]) -> None:

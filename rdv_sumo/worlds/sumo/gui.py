@@ -151,13 +151,15 @@ class GuiView:
 
     # --- the view --------------------------------------------------------------------------
 
-    def focus(self, points: Iterable[tuple[float, float]]) -> None:
-        """Zoom on the points (with a margin), at most MAX_M_PER_PX; `follow` then keeps the
-        car in view when the area is larger than the view."""
+    def focus(
+        self, points: Iterable[tuple[float, float]], max_m_per_px: float = MAX_M_PER_PX
+    ) -> None:
+        """Zoom on the points (with a margin), at most `max_m_per_px`; `follow` then keeps
+        the car in view when the area is larger than the view."""
         self.area = bounding_box(points)
         xmin, ymin, xmax, ymax = self.area
         self.m_per_px = min(
-            max((xmax - xmin) / VIEW_PX[0], (ymax - ymin) / VIEW_PX[1]), MAX_M_PER_PX
+            max((xmax - xmin) / VIEW_PX[0], (ymax - ymin) / VIEW_PX[1]), max_m_per_px
         )
         self._half_view = (self.m_per_px * VIEW_PX[0] / 2, self.m_per_px * VIEW_PX[1] / 2)
         gui = self.sim.gui
