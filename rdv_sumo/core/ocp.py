@@ -17,7 +17,7 @@ ladder) is `rdv_sumo.core.planner`'s.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -96,6 +96,10 @@ class Problem:
     ubg: np.ndarray
     evaluate: ca.Function
     constraints: ca.Function
+    # The rows whose upper bound is t_max (the rendezvous flight's, the abort path's and the
+    # recourse's landing times): a plan made near the mission's end bounds them by the time
+    # left instead (`RendezvousPlanner`), without a new problem.
+    horizon_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
     @property
     def abort_rows(self) -> np.ndarray:
@@ -254,6 +258,9 @@ def build_problem(
             ]
         rows.append(("robust", ca.vertcat(*g_robust), np.full(6, -np.inf), np.zeros(6)))
     row_layout = Layout(tuple((name, int(expr.numel())) for name, expr, _, _ in rows))
+    horizon_rows = [row_layout.index("mission_time", 0), row_layout.index("abort_time", 0)]
+    if flyable:  # each end's landing time, meet + t3 (the second of its five rows)
+        horizon_rows += [row_layout.index("robust", 1), row_layout.index("robust", 6)]
     g = ca.vertcat(*(expr for _, expr, _, _ in rows))
     lbg = np.concatenate([np.asarray(lo, dtype=float) for _, _, lo, _ in rows])
     ubg = np.concatenate([np.asarray(hi, dtype=float) for _, _, _, hi in rows])
@@ -283,6 +290,7 @@ def build_problem(
         ubg,
         evaluate,
         ca.Function("constraints", [z, p], [g]),
+        np.array(horizon_rows, dtype=int),
     )
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -143,6 +144,9 @@ class PlanInputs:
     theta0_var_m2: float = 0.0  # variance of θ₀ itself (position measurement noise)
     rendezvous_offset_m: tuple[float, float] = (0.0, 0.0)  # the car's lane, off p(θ)
     parameter_var_scale: float = 1.0  # c in c·ψᵀΣψ: the learned noise over the assumed one
+    # By when, from now, the drone must have landed (s): the mission's time left less its
+    # reserve.  The plan's t_max is the smaller of this and the configured horizon.
+    time_left_s: float = math.inf
 
 
 @dataclass(frozen=True, eq=False)
@@ -290,7 +294,8 @@ class RendezvousPlanner:
             flag: {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), b[:4], strict=True)}
             for flag, b in self._bounds.items()
         }
-        self._buffer_bounds: bool | None = None  # which bounds the SQP buffers hold
+        self._buffer_bounds: tuple | None = None  # which bounds the SQP buffers hold
+        self._active: _Bounds = self._standard(False)  # the bounds of the solve under way
         self._tables_due: tuple[tuple[slice, Path | Psi], ...] = ()  # see `fork`
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._warm_committed = False
@@ -352,6 +357,29 @@ class RendezvousPlanner:
     def bounds(self, committed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Box bounds on z and constraint bounds; commit mode pins t₁ = 0, v₁ = 0."""
         return self._bounds[committed][:4]
+
+    def horizon_s(self, inputs: PlanInputs) -> float:
+        """The plan's t_max for these inputs (s): the configured horizon, or the time left when
+        that is shorter (every plan's flights land before the mission's limit)."""
+        return min(self.config.horizon_s, inputs.time_left_s)
+
+    def _standard(self, committed: bool) -> _Bounds:
+        b = self._bounds[committed]
+        return _Bounds((committed, None), b[:4], b[4], b[5], self._bounds_dm[committed])
+
+    def _bounds_for(self, committed: bool, horizon_s: float) -> _Bounds:
+        """The bounds of a solve whose t_max is `horizon_s`: the standard ones (made once) at
+        the configured horizon, else those with the time rows bounded by `horizon_s`."""
+        if horizon_s >= self.config.horizon_s:
+            return self._standard(committed)
+        lbx, ubx, lbg, ubg = (a.copy() for a in self._bounds[committed][:4])
+        rows = self.problem.horizon_rows
+        ubg[rows] = np.where(np.isfinite(ubg[rows]), horizon_s, ubg[rows])  # relaxed stay so
+        lo, hi = np.concatenate([lbx, lbg]), np.concatenate([ubx, ubg])
+        dm = {k: ca.DM(v) for k, v in zip(("lbx", "ubx", "lbg", "ubg"), (lbx, ubx, lbg, ubg))}
+        return _Bounds(
+            (committed, horizon_s), (lbx, ubx, lbg, ubg), lo - _slack(lo), hi + _slack(hi), dm
+        )
 
     def prediction(self, inputs: PlanInputs) -> Prediction:
         """The car's predicted position that these inputs stand for, as the OCP writes it."""
@@ -449,7 +477,7 @@ class RendezvousPlanner:
             self.path,
             self.psi,
             self.uas,
-            self.config.horizon_s,
+            self.horizon_s(inputs),
             self.config.dwell_time_s,
         )
 
@@ -459,8 +487,10 @@ class RendezvousPlanner:
 
         Order of attempts: the fast solver warm-started from the last solution; then Ipopt from
         the same point; then Ipopt from the heuristic guess.  The first feasible one is taken;
-        if none is, the returned plan has ok=False and the caller must not fly it.
+        if none is, the returned plan has ok=False and the caller must not fly it.  Every
+        flight of the plan lands within `horizon_s(inputs)` from now.
         """
+        self._active = self._bounds_for(committed, self.horizon_s(inputs))
         # Written in place into the fast solver's own parameter buffer; every attempt reads it.
         p = self.parameters(inputs, out=self._sqp_buffer.inputs[1])
         if committed:  # after the decision: the meeting's energy weighs too
@@ -516,7 +546,7 @@ class RendezvousPlanner:
                     z, g, lam_x, lam_g, stats, out = self._solve_sqp(p, committed, start)
                 else:
                     solver = self._interp.solver(name)
-                    sol = solver(p=p[: self._n_head], **self._bounds_dm[committed], **start)
+                    sol = solver(p=p[: self._n_head], **self._active.dm, **start)
                     stats = solver.stats()
                     z, g = sol["x"].full().ravel(), sol["g"].full().ravel()
                     lam_x, lam_g = sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel()
@@ -554,9 +584,10 @@ class RendezvousPlanner:
         feasibility = self._interp.feasibility()
         starts = [a[1]["x0"] for a in attempts if a[1] is not None][:1]  # the warm start
         starts += [self.initial_guess(inputs, committed, f) for f in (0.6, 0.3)]
-        b = self._bounds[committed]
         found = [
-            feasibility.violation(np.asarray(z0, dtype=float).ravel(), p[: self._n_head], *b[:4])
+            feasibility.violation(
+                np.asarray(z0, dtype=float).ravel(), p[: self._n_head], *self._active.arrays
+            )
             for z0 in starts
         ]
         # The verdict reads the rows at the points phase 1 reached; the rescue starts from the
@@ -603,7 +634,7 @@ class RendezvousPlanner:
         (None when neither does).  Kept as the next warm start."""
         try:
             reference = self._interp.solver("ipopt")
-            sol = reference(p=p[: self._n_head], **self._bounds_dm[committed], x0=z)
+            sol = reference(p=p[: self._n_head], **self._active.dm, x0=z)
             stats = reference.stats()
             z_opt, g_opt = sol["x"].full().ravel(), sol["g"].full().ravel()
             plan = self._plan_from("ipopt", z_opt, g_opt, stats, 0.0, committed, p)
@@ -727,10 +758,11 @@ class RendezvousPlanner:
         call gave them); RuntimeError if it raises."""
         fast = self._sqp_buffer
         x0, p_in, lbx, ubx, lbg, ubg, lam_x0, lam_g0 = fast.inputs
-        if self._buffer_bounds is not committed:
-            for buf, value in zip((lbx, ubx, lbg, ubg), self._bounds[committed][:4], strict=True):
+        active = self._active
+        if self._buffer_bounds != active.key:
+            for buf, value in zip((lbx, ubx, lbg, ubg), active.arrays, strict=True):
                 buf[:] = value
-            self._buffer_bounds = committed
+            self._buffer_bounds = active.key
         x0[:] = start["x0"]
         if p is not p_in:
             p_in[:] = p
@@ -770,7 +802,7 @@ class RendezvousPlanner:
         outputs: np.ndarray | None = None,
     ) -> Plan:
         x = np.concatenate([z, g])
-        lo, hi = self._bounds[committed][4:]
+        lo, hi = self._active.lo, self._active.hi
         # Trust no solver's word alone: the solution must satisfy every row (NaN fails too).
         ok = bool(stats.get("success", False)) and bool(((x >= lo) & (x <= hi)).all())
         status = f"{name}:{stats.get('return_status', '')}"
@@ -788,6 +820,19 @@ class RendezvousPlanner:
 
 
 _FEAS_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class _Bounds:
+    """One solve's bounds: (lbx, ubx, lbg, ubg), the stacked ones widened by the feasibility
+    tolerance (lo, hi), the same as CasADi DMs, and a key (commit mode, t_max or None for the
+    configured one) that tells whether the SQP buffers already hold them."""
+
+    key: tuple
+    arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    lo: np.ndarray
+    hi: np.ndarray
+    dm: dict
 
 
 def _slack(bound: np.ndarray, tol: float = _FEAS_TOL) -> np.ndarray:

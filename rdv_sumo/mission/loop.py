@@ -62,14 +62,22 @@ class MissionConfig:
     max_duration_s: float = 600.0
     landing_tolerance_m: float = 1.0
     commit_course: Literal["replan", "hold"] = "replan"
+    # What the drone keeps in hand of max_duration_s, as the battery keeps its reserve: every
+    # plan, the committed flight and the way home land at least this long before the limit.
+    time_reserve_s: float = 10.0
 
-    __optional__ = ("commit_course",)
+    __optional__ = ("commit_course", "time_reserve_s")
 
     def __post_init__(self) -> None:
         if self.time_step_s <= 0 or self.max_duration_s <= 0:
             raise ValueError("time_step_s and max_duration_s must be positive")
         if self.warmup_steps < 0:
             raise ValueError("warmup_steps must be non-negative")
+        if not 0 <= self.time_reserve_s < self.max_duration_s:
+            raise ValueError(
+                f"time_reserve_s must lie in [0, max_duration_s = {self.max_duration_s:g}), "
+                f"not {self.time_reserve_s:g}"
+            )
         if self.capture_radius_m <= 0 or self.landing_tolerance_m <= 0:
             raise ValueError("capture_radius_m and landing_tolerance_m must be positive")
         if self.commit_course not in ("replan", "hold"):
@@ -211,6 +219,18 @@ class Mission:
             theta0_var_m2=self.theta_var_m2,
             rendezvous_offset_m=self._rendezvous_offset(obs),
             parameter_var_scale=self.noise_scale.scale if self.noise_scale is not None else 1.0,
+            time_left_s=self._time_left_s(self._k * self.config.time_step_s),
+        )
+
+    def _time_left_s(self, t: float) -> float:
+        """From t (s) until the drone must have landed (s): max_duration_s less the reserve."""
+        return self.config.max_duration_s - self.config.time_reserve_s - t
+
+    def _time_limit_text(self) -> str:
+        c = self.config
+        return (
+            f"the mission's end at {c.max_duration_s:.0f} s less its "
+            f"{c.time_reserve_s:.0f} s reserve"
         )
 
     def _rendezvous_offset(self, obs: Observation) -> tuple[float, float]:
@@ -265,9 +285,10 @@ class Mission:
         self.uas.fly_towards(target_m, speed, duration_s)
         return float(np.hypot(*(target_m - self.uas.position_m))) <= self.config.landing_tolerance_m
 
-    def _pursuit_command(self, obs: Observation) -> np.ndarray | None:
-        """Constant-bearing velocity against the car's measured velocity, or None when one
-        more step of it would leave too little energy to fly back to S_A."""
+    def _pursuit_command(self, obs: Observation, t: float) -> tuple[np.ndarray | None, str]:
+        """Constant-bearing velocity against the car's measured velocity; None, with the
+        reason, when one more step of it would leave too little energy or time to fly back to
+        S_A."""
         ts, u = self.config.time_step_s, self.uas_config
         path = self.world.path
         theta, speed = obs.theta_meas_m, obs.theta_dot_meas_mps
@@ -277,17 +298,20 @@ class Mission:
             self.uas.position_m, path.position(theta), car_velocity, u.max_speed_mps
         )
         after = self.uas.position_m + v * ts
+        home_m = float(np.hypot(*(np.asarray(u.abort_m) - after)))
+        within_s = min(self.planner.config.horizon_s, self._time_left_s(t) - ts)
+        if home_m > u.max_speed_mps * max(within_s, 0.0):
+            return None, (
+                "time limit: one more pursuit step would leave too little time to land by "
+                + self._time_limit_text()
+            )
         step_J = float(segment_energy_J(v @ v, ts, self.uas.mass_kg, u.hover_coeff_W_per_kg))
         home_J = least_leg_energy_J(
-            float(np.hypot(*(np.asarray(u.abort_m) - after))),
-            self.uas.mass_kg,
-            u.hover_coeff_W_per_kg,
-            u.max_speed_mps,
-            self.planner.config.horizon_s,
+            home_m, self.uas.mass_kg, u.hover_coeff_W_per_kg, u.max_speed_mps, max(within_s, ts)
         )
         if step_J + home_J > self.uas.energy_above_reserve_J:
-            return None
-        return v
+            return None, "one more pursuit step would leave too little energy to return"
+        return v, ""
 
     @staticmethod
     def _abort_legs(plan: Plan, flown_s: float) -> list[_Leg]:
@@ -438,7 +462,7 @@ class Mission:
                 pred,
                 self.world.path,
                 self.uas_config,
-                cfg.horizon_s,
+                planner.horizon_s(inputs),
                 cfg.dwell_time_s,
                 self.risk.confidence_z,
             )
@@ -459,10 +483,16 @@ class Mission:
         inputs = self._inputs(obs)
         plan = self.planner.solve(inputs)
         if not plan.ok:
+            why = f"planner: {plan.status}"
+            if self.planner.horizon_s(inputs) < self.planner.config.horizon_s:
+                why = (
+                    f"time limit: no plan meets the car and lands by {self._time_limit_text()} "
+                    f"({plan.status})"
+                )
             if st.last_plan is not None:
                 st.abort(
                     t,
-                    f"planner: {plan.status}; flying the last safe abort path",
+                    f"{why}; flying the last safe abort path",
                     self._abort_legs(st.last_plan, st.flown_since_plan),
                 )
             else:
@@ -524,7 +554,7 @@ class Mission:
             self.planner.prediction(inputs),
             self.world.path,
             self.uas_config,
-            cfg.horizon_s,
+            self.planner.horizon_s(inputs),
             cfg.dwell_time_s,
         )
 
@@ -540,9 +570,9 @@ class Mission:
         if not obs.car_active:
             st.abort(t, f"car left the route ({obs.event}) before the rendezvous", [])
             return
-        velocity = self._pursuit_command(obs)
+        velocity, why = self._pursuit_command(obs, t)
         if velocity is None:
-            st.abort(t, "one more pursuit step would leave too little energy to return", [])
+            st.abort(t, why, [])
         else:
             st.pursuit_velocity = velocity
 
@@ -570,11 +600,11 @@ class Mission:
             st.phase, st.reason, st.legs = "aborting", f"rendezvous lost: {plan.status}", []
             return plan
         # Every step, whatever the plan says: the flight home must still fit after it.
-        if not self._home_after_step_fits(self._commit_velocity(t, st), t):
+        short = self._home_after_step(self._commit_velocity(t, st), t)
+        if short is not None:
             # A committed miss: one more step towards the car and the flight home would no
-            # longer fit the battery (reserve included); give up while it still does.
-            st.phase, st.legs = "aborting", []
-            st.reason = "committed miss: meeting the car would leave too little energy to get home"
+            # longer fit the battery (reserve included) or the time left; give up while it does.
+            st.phase, st.legs, st.reason = "aborting", [], self._miss_reason(short)
         return plan
 
     def _hold_course(self, prediction: Prediction, offset_m: Any, t: float) -> HoldCourse | None:
@@ -590,7 +620,7 @@ class Mission:
             # the mission's time left, not the plan's t_max: the route may pass near home
             # later, and waiting there costs little (measured: with t_max, 11 fewer deliveries
             # at 3 kJ on the operating curves)
-            max(self.config.max_duration_s - t, self.config.time_step_s),
+            max(self._time_left_s(t), self.config.time_step_s),
             self.config.time_step_s,
             self.uas.energy_J,
         )
@@ -616,9 +646,10 @@ class Mission:
             st.reason = "rendezvous lost: no point of the bound can be reached within v_max"
             return
         self._aim_theta_m = course.theta_m
-        if not self._home_after_step_fits(course.velocity_mps, t):
+        short = self._home_after_step(course.velocity_mps, t)
+        if short is not None:
             st.phase, st.legs, st.hold = "aborting", [], None
-            st.reason = "committed miss: meeting the car would leave too little energy to get home"
+            st.reason = self._miss_reason(short)
 
     def _commit_velocity(self, t: float, st: _State) -> np.ndarray:
         """This step's velocity after proceeding: what is left of the latest commit plan's leg
@@ -628,24 +659,34 @@ class Mission:
             return np.zeros(2)
         return np.asarray(leg.velocities_mps[1], dtype=float)
 
-    def _home_after_step_fits(self, velocity_mps: np.ndarray, t: float) -> bool:
-        """After one step at `velocity_mps`, the UAS could still reach S_A at the most
-        economical speed before the mission's end without running the battery flat."""
+    def _home_after_step(self, velocity_mps: np.ndarray, t: float) -> str | None:
+        """After one step at `velocity_mps`, could the UAS still reach S_A (at the most
+        economical speed the time allows) before the mission's end less its reserve, without
+        running the battery flat?  None if so, else what would run short: "time" or "energy"."""
         u, ts = self.uas_config, self.config.time_step_s
         after = self.uas.position_m + velocity_mps * ts
+        home_m = float(np.hypot(*(np.asarray(u.abort_m) - after)))
+        within_s = self._time_left_s(t) - ts
+        if home_m > u.max_speed_mps * max(within_s, 0.0):
+            return "time"
         step_J = float(
             segment_energy_J(
                 velocity_mps @ velocity_mps, ts, self.uas.mass_kg, u.hover_coeff_W_per_kg
             )
         )
         home_J = least_leg_energy_J(
-            float(np.hypot(*(np.asarray(u.abort_m) - after))),
-            self.uas.mass_kg,
-            u.hover_coeff_W_per_kg,
-            u.max_speed_mps,
-            max(self.config.max_duration_s - t - ts, ts),
+            home_m, self.uas.mass_kg, u.hover_coeff_W_per_kg, u.max_speed_mps, max(within_s, ts)
         )
-        return self.uas.energy_J - step_J - home_J >= 0.0
+        return None if self.uas.energy_J - step_J - home_J >= 0.0 else "energy"
+
+    def _miss_reason(self, short: str) -> str:
+        """Why a committed drone gives up, for what `_home_after_step` found short."""
+        if short == "time":
+            return (
+                "time limit: the car has not come, and meeting it would leave too little time "
+                f"to get home by {self._time_limit_text()}"
+            )
+        return "committed miss: meeting the car would leave too little energy to get home"
 
     def _act(self, plan: Plan | None, t: float, st: _State) -> None:
         """Fly the time step that starts at t (s) as the phase says."""
@@ -678,9 +719,10 @@ class Mission:
             )
             if st.hold is not None:  # the waiting course priced its landing economically
                 leg3 = economical_speed_mps(self.uas_config.hover_coeff_W_per_kg, np.inf)
-            # land by the mission's end: this step and the rest (the committed-miss check
-            # priced the flight home from the end of this step in max_duration − t − T_s)
-            left = self.config.max_duration_s - t
+            # land by the mission's end less its reserve: this step and the rest (the
+            # committed-miss check priced the flight home from the end of this step in the
+            # time left less T_s)
+            left = self._time_left_s(t)
             if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts, leg3, left):
                 st.phase, st.outcome = "done", "rendezvous"
                 st.reason = st.reason or "parcel delivered; landed at S_L"
@@ -693,7 +735,7 @@ class Mission:
                     np.hypot(*(home - self.uas.position_m)) <= self.config.landing_tolerance_m
                 )
             else:
-                arrived = self._fly_home(home, ts, None, self.config.max_duration_s - t)
+                arrived = self._fly_home(home, ts, None, self._time_left_s(t))
             if arrived:
                 st.phase, st.outcome = "done", "abort"
 
