@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from enum import StrEnum
 from typing import Any, Literal
 
 import numpy as np
@@ -36,6 +37,7 @@ from rdv_sumo.core.risk import (
     Decision,
     RiskConfig,
     RiskInputs,
+    WorstCase,
     assess,
     confidence_bound_m,
     decide,
@@ -49,7 +51,28 @@ from rdv_sumo.mission.belief import CarBelief
 from rdv_sumo.mission.records import MissionSummary, Outcome, StepRecord, finite_or_none
 from rdv_sumo.worlds.base import Observation, World
 
-Phase = Literal["deciding", "pursuing", "committed", "landing", "aborting", "done"]
+
+class Phase(StrEnum):
+    """Where a mission is.  A string enum: `Phase.LANDING == "landing"`, and logs hold the
+    plain names."""
+
+    DECIDING = "deciding"  # Algorithm 1's loop: plan, learn, until t₁ ≤ ε decides
+    PURSUING = "pursuing"  # the pursuit baseline: constant bearing at the car
+    COMMITTED = "committed"  # proceeding: re-plan the rendezvous (or wait) until captured
+    LANDING = "landing"  # the parcel dropped: fly to S_L
+    ABORTING = "aborting"  # flying home to S_A: the abort path, or straight
+    DONE = "done"  # landed, or failed (battery flat, time out)
+
+
+# Every transition the loop may make; `_State.go` refuses any other.
+_NEXT: dict[Phase, frozenset[Phase]] = {
+    Phase.DECIDING: frozenset({Phase.COMMITTED, Phase.ABORTING, Phase.DONE}),
+    Phase.PURSUING: frozenset({Phase.LANDING, Phase.ABORTING, Phase.DONE}),
+    Phase.COMMITTED: frozenset({Phase.LANDING, Phase.ABORTING, Phase.DONE}),
+    Phase.LANDING: frozenset({Phase.DONE}),
+    Phase.ABORTING: frozenset({Phase.DONE}),
+    Phase.DONE: frozenset({Phase.DONE}),  # a landing that ran the battery flat: a failure
+}
 
 
 @dataclass(frozen=True)
@@ -118,11 +141,43 @@ class _State:
     decision_trigger: str | None = None  # "t1" (t₁ ≤ ε) or "look_ahead"
     hold: HoldCourse | None = None  # the committed course when it waits for the car
 
+    def go(
+        self,
+        to: Phase,
+        reason: str | None = None,
+        *,
+        legs: list[_Leg] | None = None,
+        outcome: Outcome | None = None,
+    ) -> None:
+        """The one place the phase changes: to `to`, with its reason (kept when None); `legs`
+        the abort path to fly (aborting), `outcome` how the mission ended (done)."""
+        if to not in _NEXT[self.phase] or (self.phase is Phase.DONE and outcome != "failure"):
+            raise RuntimeError(f"a mission cannot go from {self.phase} to {to}")
+        if (to is Phase.DONE) != (outcome is not None):
+            raise RuntimeError("a mission ends (done) with an outcome, and only then")
+        self.phase = to
+        if reason is not None:
+            self.reason = reason
+        if to is Phase.ABORTING:
+            self.legs, self.hold = legs if legs is not None else [], None
+        self.outcome = outcome
+
     def abort(
         self, t: float, reason: str, legs: list[_Leg], decision: Decision | None = None
     ) -> None:
-        self.phase, self.reason, self.legs, self.decision_time = "aborting", reason, legs, t
+        """Abort before any decision to proceed: this is the decision, taken at t (s)."""
+        self.decision_time = t
         self.decision = decision or Decision("abort", math.nan, math.nan, reason)
+        self.go(Phase.ABORTING, reason, legs=legs)
+
+    def proceed(self, t: float, decision: Decision) -> None:
+        """The decision to proceed, taken at t (s)."""
+        self.decision, self.decision_time = decision, t
+        self.go(Phase.COMMITTED)
+
+    def give_up(self, reason: str) -> None:
+        """After proceeding: the rendezvous is lost or a committed miss; straight home."""
+        self.go(Phase.ABORTING, reason, legs=[])
 
 
 @dataclass
@@ -192,6 +247,13 @@ class Mission:
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # UAS and car x/y at step start
         self._last_step_plan: Plan | None = None
         self._paper_var_m2 = math.nan  # the paper model's variance of this step's plan (m²)
+        self._flights = {  # how a step is flown, by the phase its planning ended in
+            Phase.DECIDING: self._fly_deciding,
+            Phase.PURSUING: self._fly_pursuing,
+            Phase.COMMITTED: self._fly_committed,
+            Phase.LANDING: self._fly_landing,
+            Phase.ABORTING: self._fly_aborting,
+        }
 
     # -- measurements -----------------------------------------------------------------------
     @property
@@ -339,16 +401,16 @@ class Mission:
     def start(self, obs: Observation) -> None:
         """Begin at the car's observation `obs` (the regression has learned up to it)."""
         self._st = _State(
-            phase="deciding" if self.planner.config.variant.uses_ocp else "pursuing",
+            phase=Phase.DECIDING if self.planner.config.variant.uses_ocp else Phase.PURSUING,
             world_t0=obs.world_time_s,
         )
         self._obs, self._k, self._log = obs, 0, []
 
     @property
     def phase(self) -> Phase:
-        """The loop's phase now ("done" once the mission has ended)."""
+        """The loop's phase now (`Phase.DONE` once the mission has ended)."""
         assert self._st is not None, "start() the mission first"
-        return "done" if self._st.outcome is not None else self._st.phase
+        return self._st.phase
 
     @property
     def decision(self) -> Decision | None:
@@ -368,38 +430,44 @@ class Mission:
         ts = c.time_step_s
         t = self._k * ts
         car_prev = np.asarray(obs.car_xy_m, dtype=float)
-        plan, rho = None, math.nan
         self._paper_var_m2 = math.nan  # set by a deciding step's plan
-        if st.phase == "deciding":
-            plan, rho = self._deciding(obs, t, st)
-        elif st.phase == "pursuing":
-            self._pursuing(obs, t, st)
-        if st.phase == "committed":
-            cplan = self._committed(obs, t, st)
-            plan = plan or cplan
-        uas_prev, energy_prev, phase = self.uas.position_m.copy(), self.uas.energy_J, st.phase
-        self._act(plan, t, st)
+        plan, rho = self._plan(obs, t, st)
+        # The phase the step is flown in: the one its planning ended in.
+        phase, uas_prev, energy_prev = st.phase, self.uas.position_m.copy(), self.uas.energy_J
+        self._flights[phase](plan, t, st)
         # The row is the state at the start of the step, when obs was taken and plan made,
         # and the phase the step was flown in.
-        self._log.append(self._row(t, obs, plan, rho, phase, uas_prev, energy_prev))
+        self._log.append(self._row(t, obs, plan, rho, phase.value, uas_prev, energy_prev))
         self._last_step_plan = plan
-        shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
-        waypoints = [tuple(map(float, w)) for w in shown.waypoints_m] if shown else []
-        if st.phase == "committed" and st.hold is not None:  # the waiting point, then S_L
-            waypoints = [tuple(map(float, st.hold.point_m)), tuple(self.uas_config.landing_m)]
-        self.world.render((float(self.uas.position_m[0]), float(self.uas.position_m[1])), waypoints)
-
+        self._render(plan, phase, st)
         self._k += 1  # the step [t, t + T_s] has been flown
         self._prev = (uas_prev, car_prev)
         if self.uas.depleted:
-            st.outcome, st.reason = "failure", "battery depleted"
-            return False
-        if st.phase == "done":
-            return False
-        if self._k * ts >= c.max_duration_s - 1e-9:
-            st.outcome, st.reason = "failure", f"not landed within {c.max_duration_s:.0f} s"
-            return False
-        return True
+            st.go(Phase.DONE, "battery depleted", outcome="failure")
+        elif st.phase is not Phase.DONE and self._k * ts >= c.max_duration_s - 1e-9:
+            st.go(Phase.DONE, f"not landed within {c.max_duration_s:.0f} s", outcome="failure")
+        return st.phase is not Phase.DONE
+
+    def _plan(self, obs: Observation, t: float, st: _State) -> tuple[Plan | None, float]:
+        """This step's planning, by the phase it starts in: (the plan it made, ρ in J).  A
+        decision to proceed goes on to the committed phase's planning in the same step."""
+        plan, rho = None, math.nan
+        if st.phase is Phase.DECIDING:
+            plan, rho = self._deciding(obs, t, st)
+        elif st.phase is Phase.PURSUING:
+            self._pursuing(obs, t, st)
+        if st.phase is Phase.COMMITTED:
+            cplan = self._committed(obs, t, st)
+            plan = plan or cplan
+        return plan, rho
+
+    def _render(self, plan: Plan | None, phase: Phase, st: _State) -> None:
+        """Show the UAS and the plan it flies (the waiting point while it waits) in the GUI."""
+        shown = plan if plan is not None and plan.ok else (st.commit_plan or st.last_plan)
+        waypoints = [tuple(map(float, w)) for w in shown.waypoints_m] if shown else []
+        if phase is Phase.COMMITTED and st.hold is not None:  # the waiting point, then S_L
+            waypoints = [tuple(map(float, st.hold.point_m)), tuple(self.uas_config.landing_m)]
+        self.world.render((float(self.uas.position_m[0]), float(self.uas.position_m[1])), waypoints)
 
     def observe(self, obs: Observation) -> None:
         """The car's observation after the step just flown: learn from it (unless the belief
@@ -410,7 +478,7 @@ class Mission:
         if self._owns_belief:
             self._learn(obs)
         uas_prev, car_prev = self._prev
-        if st.phase in ("committed", "pursuing") and obs.car_active:
+        if st.phase in (Phase.COMMITTED, Phase.PURSUING) and obs.car_active:
             car_now = np.asarray(obs.car_xy_m, dtype=float)
             if (
                 _closest_approach(uas_prev, self.uas.position_m, car_prev, car_now)
@@ -439,7 +507,7 @@ class Mission:
         assert st is not None and obs is not None, "start() the mission first"
         planner = self.planner
         if (
-            st.phase != "deciding"
+            st.phase is not Phase.DECIDING
             or not obs.car_active
             or self.risk.worst_case != "flyable"
             or "recourse" in planner.problem.decision.names
@@ -483,20 +551,7 @@ class Mission:
         inputs = self._inputs(obs)
         plan = self.planner.solve(inputs)
         if not plan.ok:
-            why = f"planner: {plan.status}"
-            if self.planner.horizon_s(inputs) < self.planner.config.horizon_s:
-                why = (
-                    f"time limit: no plan meets the car and lands by {self._time_limit_text()} "
-                    f"({plan.status})"
-                )
-            if st.last_plan is not None:
-                st.abort(
-                    t,
-                    f"{why}; flying the last safe abort path",
-                    self._abort_legs(st.last_plan, st.flown_since_plan),
-                )
-            else:
-                st.abort(t, f"no rendezvous plan at the start: {plan.status}", [])
+            self._abort_unplanned(plan, inputs, t, st)
             return plan, math.nan
         st.last_plan, st.flown_since_plan = plan, 0.0
         self._aim_theta_m = plan.rendezvous_theta_m
@@ -520,31 +575,64 @@ class Mission:
         ):
             trigger = "look_ahead"  # the baselines decide at t₁ ≤ ε only
         st.worst_margin_J = margin
-        if trigger is not None:
-            at_decision = self._at_decision(ctx)
-            if at_decision is not ctx:  # the decision plans' own residual shape: assess anew
-                ctx, assessed = at_decision, assess(at_decision, self.risk)
-            decision = decide(
-                ctx, self.risk, energy_avail, rule=cfg.variant.decision_rule, assessed=assessed
+        if trigger is None:
+            return plan, assessed[1]
+        return plan, self._decide(ctx, assessed, trigger, hold_margin, t, st)
+
+    def _abort_unplanned(self, plan: Plan, inputs: PlanInputs, t: float, st: _State) -> None:
+        """No feasible plan this step: fly the last safe abort path (there is none before the
+        first plan), saying whether the time limit is what left no plan."""
+        why = f"planner: {plan.status}"
+        if self.planner.horizon_s(inputs) < self.planner.config.horizon_s:
+            why = (
+                f"time limit: no plan meets the car and lands by {self._time_limit_text()} "
+                f"({plan.status})"
             )
-            if decision.action == "proceed" and hold_margin is not None and hold_margin < 0:
-                reason = (
-                    "no point to wait for the car leaves the flight home with the parcel, "
-                    "should it not come"
-                    + (f" (short by {-hold_margin:.0f} J)" if math.isfinite(hold_margin) else "")
-                )
-                decision = replace(decision, action="abort", reason=reason)
-            if trigger == "look_ahead" and decision.action != "proceed":
-                # The look-ahead is a chance to proceed while the worst case still fits, not a
-                # reason to give up early: the abort path still holds, t₁ ≤ ε decides as before.
-                return plan, assessed[1]
-            st.posterior_at_decision = self.regression.posterior
-            st.decision_trigger = trigger
-            if decision.action == "proceed":
-                st.decision, st.decision_time, st.phase = decision, t, "committed"
-            else:
-                st.abort(t, decision.reason, self._abort_legs(plan, 0.0), decision)
-        return plan, assessed[1]
+        if st.last_plan is not None:
+            st.abort(
+                t,
+                f"{why}; flying the last safe abort path",
+                self._abort_legs(st.last_plan, st.flown_since_plan),
+            )
+        else:
+            st.abort(t, f"no rendezvous plan at the start: {plan.status}", [])
+
+    def _decide(
+        self,
+        ctx: RiskInputs,
+        assessed: tuple[WorstCase, float],
+        trigger: str,
+        hold_margin: float | None,
+        t: float,
+        st: _State,
+    ) -> float:
+        """Algorithm 1's decision, once `trigger` fired ("t1" or "look_ahead"): proceed or
+        abort on the risk check (with the decision plans' own shape, where there is one);
+        returns the ρ (J) the step logs."""
+        rule = self.planner.config.variant.decision_rule
+        at_decision = self._at_decision(ctx)
+        if at_decision is not ctx:  # the decision plans' own residual shape: assess anew
+            ctx, assessed = at_decision, assess(at_decision, self.risk)
+        energy_avail = self.uas.energy_above_reserve_J
+        decision = decide(ctx, self.risk, energy_avail, rule=rule, assessed=assessed)
+        if decision.action == "proceed" and hold_margin is not None and hold_margin < 0:
+            reason = (
+                "no point to wait for the car leaves the flight home with the parcel, "
+                "should it not come"
+                + (f" (short by {-hold_margin:.0f} J)" if math.isfinite(hold_margin) else "")
+            )
+            decision = replace(decision, action="abort", reason=reason)
+        if trigger == "look_ahead" and decision.action != "proceed":
+            # The look-ahead is a chance to proceed while the worst case still fits, not a
+            # reason to give up early: the abort path still holds, t₁ ≤ ε decides as before.
+            return assessed[1]
+        st.posterior_at_decision = self.regression.posterior
+        st.decision_trigger = trigger
+        if decision.action == "proceed":
+            st.proceed(t, decision)
+        else:
+            st.abort(t, decision.reason, self._abort_legs(ctx.plan, 0.0), decision)
+        return assessed[1]
 
     def _risk_inputs(self, plan: Plan, inputs: PlanInputs) -> RiskInputs:
         """What the risk check looks at for `plan`."""
@@ -579,11 +667,7 @@ class Mission:
     def _committed(self, obs: Observation, t: float, st: _State) -> Plan | None:
         """After proceeding: re-plan the rendezvous (t₁ = 0) every step until captured."""
         if not obs.car_active:
-            st.phase, st.reason = (
-                "aborting",
-                f"car left the route ({obs.event}) before the rendezvous",
-            )
-            st.legs = []
+            st.give_up(f"car left the route ({obs.event}) before the rendezvous")
             return None
         if self.config.commit_course == "hold":
             self._hold(obs, t, st)
@@ -597,14 +681,14 @@ class Mission:
             or t - st.commit_time > st.commit_plan.meeting_leg_s + self.config.time_step_s
         ):
             # No new plan and the last one's rendezvous time has passed without a capture.
-            st.phase, st.reason, st.legs = "aborting", f"rendezvous lost: {plan.status}", []
+            st.give_up(f"rendezvous lost: {plan.status}")
             return plan
         # Every step, whatever the plan says: the flight home must still fit after it.
         short = self._home_after_step(self._commit_velocity(t, st), t)
         if short is not None:
             # A committed miss: one more step towards the car and the flight home would no
             # longer fit the battery (reserve included) or the time left; give up while it does.
-            st.phase, st.legs, st.reason = "aborting", [], self._miss_reason(short)
+            st.give_up(self._miss_reason(short))
         return plan
 
     def _hold_course(self, prediction: Prediction, offset_m: Any, t: float) -> HoldCourse | None:
@@ -642,14 +726,12 @@ class Mission:
         course = self._hold_course(self.planner.prediction(inputs), inputs.rendezvous_offset_m, t)
         st.hold = course
         if course is None:
-            st.phase, st.legs = "aborting", []
-            st.reason = "rendezvous lost: no point of the bound can be reached within v_max"
+            st.give_up("rendezvous lost: no point of the bound can be reached within v_max")
             return
         self._aim_theta_m = course.theta_m
         short = self._home_after_step(course.velocity_mps, t)
         if short is not None:
-            st.phase, st.legs, st.hold = "aborting", [], None
-            st.reason = self._miss_reason(short)
+            st.give_up(self._miss_reason(short))
 
     def _commit_velocity(self, t: float, st: _State) -> np.ndarray:
         """This step's velocity after proceeding: what is left of the latest commit plan's leg
@@ -688,56 +770,65 @@ class Mission:
             )
         return "committed miss: meeting the car would leave too little energy to get home"
 
-    def _act(self, plan: Plan | None, t: float, st: _State) -> None:
-        """Fly the time step that starts at t (s) as the phase says."""
+    def _fly_deciding(self, plan: Plan | None, t: float, st: _State) -> None:
+        """Leg 1 of this step's plan for one step (a failed plan aborted before this)."""
         ts = self.config.time_step_s
-        if st.phase == "deciding" and plan is not None and plan.ok:
-            self.uas.fly(plan.velocities_mps[0], ts)
-            st.flown_since_plan += ts
-            # Persistent safety, checked on the state actually reached: the rest of the plan's
-            # abort path (what is left of leg 1, then leg 4) still fits above the reserve.
-            t1 = float(plan.durations_s[0])
-            rest = plan.energies_J[0] * max(t1 - ts, 0.0) / t1 + plan.energies_J[3]
-            if rest > self.uas.energy_above_reserve_J + 1e-6:
-                st.safety_violations += 1
-        elif st.phase == "pursuing":
-            self.uas.fly(st.pursuit_velocity, ts)
-        elif st.phase == "committed" and st.hold is not None:
+        if plan is None or not plan.ok:
+            return
+        self.uas.fly(plan.velocities_mps[0], ts)
+        st.flown_since_plan += ts
+        # Persistent safety, checked on the state actually reached: the rest of the plan's
+        # abort path (what is left of leg 1, then leg 4) still fits above the reserve.
+        t1 = float(plan.durations_s[0])
+        rest = plan.energies_J[0] * max(t1 - ts, 0.0) / t1 + plan.energies_J[3]
+        if rest > self.uas.energy_above_reserve_J + 1e-6:
+            st.safety_violations += 1
+
+    def _fly_pursuing(self, plan: Plan | None, t: float, st: _State) -> None:
+        self.uas.fly(st.pursuit_velocity, self.config.time_step_s)
+
+    def _fly_committed(self, plan: Plan | None, t: float, st: _State) -> None:
+        """The waiting course, or what is left of leg 2 of the latest feasible commit plan
+        and then a hover at its point."""
+        ts = self.config.time_step_s
+        if st.hold is not None:
             self.uas.fly(st.hold.velocity_mps, ts)
-        elif st.phase == "committed" and st.commit_plan is not None:
-            # What is left of leg 2 of the latest feasible commit plan; then hover at the point.
+        elif st.commit_plan is not None:
             leg = st.commit_plan
             left = max(float(leg.durations_s[1]) - (t - st.commit_time), 0.0)
             self._fly_legs([_Leg(leg.velocities_mps[1], left)], ts)
-        elif st.phase == "landing":
-            # Leg 3 as the last commit plan flies it (a pursuit capture has none: as fast as
-            # the energy allows), not the whole battery spent on a faster flight.
-            leg3 = (
-                float(np.hypot(*st.commit_plan.velocities_mps[2]))
-                if st.commit_plan is not None
-                else None
+
+    def _fly_landing(self, plan: Plan | None, t: float, st: _State) -> None:
+        """Leg 3 as the last commit plan flies it (a pursuit capture has none: as fast as the
+        energy allows), not the whole battery spent on a faster flight."""
+        leg3 = (
+            float(np.hypot(*st.commit_plan.velocities_mps[2]))
+            if st.commit_plan is not None
+            else None
+        )
+        if st.hold is not None:  # the waiting course priced its landing economically
+            leg3 = economical_speed_mps(self.uas_config.hover_coeff_W_per_kg, np.inf)
+        # land by the mission's end less its reserve: this step and the rest (the
+        # committed-miss check priced the flight home from the end of this step in the
+        # time left less T_s)
+        left = self._time_left_s(t)
+        landing = np.asarray(self.uas_config.landing_m, dtype=float)
+        if self._fly_home(landing, self.config.time_step_s, leg3, left):
+            st.go(Phase.DONE, st.reason or "parcel delivered; landed at S_L", outcome="rendezvous")
+
+    def _fly_aborting(self, plan: Plan | None, t: float, st: _State) -> None:
+        """The planned abort path while it lasts, then (or without one) straight home."""
+        ts = self.config.time_step_s
+        home = np.asarray(self.uas_config.abort_m, dtype=float)
+        if st.legs:
+            self._fly_legs(st.legs, ts)
+            arrived = not st.legs and bool(
+                np.hypot(*(home - self.uas.position_m)) <= self.config.landing_tolerance_m
             )
-            if st.hold is not None:  # the waiting course priced its landing economically
-                leg3 = economical_speed_mps(self.uas_config.hover_coeff_W_per_kg, np.inf)
-            # land by the mission's end less its reserve: this step and the rest (the
-            # committed-miss check priced the flight home from the end of this step in the
-            # time left less T_s)
-            left = self._time_left_s(t)
-            if self._fly_home(np.asarray(self.uas_config.landing_m, dtype=float), ts, leg3, left):
-                st.phase, st.outcome = "done", "rendezvous"
-                st.reason = st.reason or "parcel delivered; landed at S_L"
-        elif st.phase == "aborting":
-            # The planned abort path while it lasts, then (or without one) straight home.
-            home = np.asarray(self.uas_config.abort_m, dtype=float)
-            if st.legs:
-                self._fly_legs(st.legs, ts)
-                arrived = not st.legs and bool(
-                    np.hypot(*(home - self.uas.position_m)) <= self.config.landing_tolerance_m
-                )
-            else:
-                arrived = self._fly_home(home, ts, None, self._time_left_s(t))
-            if arrived:
-                st.phase, st.outcome = "done", "abort"
+        else:
+            arrived = self._fly_home(home, ts, None, self._time_left_s(t))
+        if arrived:
+            st.go(Phase.DONE, outcome="abort")
 
     def _capture(self, car_xy_m: np.ndarray, t: float, st: _State) -> None:
         """The UAS met the car (within the capture radius): it drops the parcel and heads for S_L.
@@ -746,10 +837,10 @@ class Mission:
         keeps the position it flew to, so no metre goes uncharged."""
         st.capture_time = t
         self.uas.carrying_parcel = False
-        if st.phase == "pursuing":
+        if st.phase is Phase.PURSUING:
             st.decision = Decision("proceed", math.nan, math.nan, "captured by pursuit")
             st.decision_time = t
-        st.phase = "landing"
+        st.go(Phase.LANDING)
 
     def _result(self, st: _State, mission_time_s: float, log: list[StepRecord]) -> MissionResult:
         d = st.decision
@@ -794,27 +885,6 @@ class Mission:
         if shape is not None and st is not None and st.decision_time == t and plan is not None:
             shape = shape.for_decision
         lo, hi = confidence_bound_m(plan, self.risk.confidence_z, shape) if plan else (nan, nan)
-        if plan is not None:
-            ts, es = plan.durations_s, plan.energies_J
-            legs = dict(
-                t1_s=float(ts[0]),
-                E1_J=float(es[0]),
-                t2_s=plan.meeting_leg_s,  # to the rendezvous, the wait at the point included
-                E2_J=float(es[1]),
-                t3_s=float(ts[2]),
-                E3_J=float(es[2]),
-                t4_s=float(ts[3]),
-                E4_J=float(es[3]),
-            )
-        else:
-            legs = dict.fromkeys(
-                ("t1_s", "E1_J", "t2_s", "E2_J", "t3_s", "E3_J", "t4_s", "E4_J"), nan
-            )
-        waypoints = {
-            f"wp{i + 1}_{axis}_m": float(plan.waypoints_m[i][a]) if plan else nan
-            for i in range(4)
-            for a, axis in enumerate("xy")
-        }
         return StepRecord(
             time_s=t,
             world_time_s=obs.world_time_s,
@@ -838,9 +908,33 @@ class Mission:
             plan_ok=bool(plan.ok) if plan else False,
             solver_status=plan.status if plan else "",
             solve_time_ms=plan.solve_time_s * 1e3 if plan else nan,
-            **legs,
-            **waypoints,
+            **_plan_columns(plan),
         )
+
+
+def _plan_columns(plan: Plan | None) -> dict[str, float]:
+    """A log row's legs (t₁…t₄ in s, E₁…E₄ in J) and waypoints (m) of `plan` (NaN without)."""
+    nan = math.nan
+    if plan is not None:
+        ts, es = plan.durations_s, plan.energies_J
+        legs = dict(
+            t1_s=float(ts[0]),
+            E1_J=float(es[0]),
+            t2_s=plan.meeting_leg_s,  # to the rendezvous, the wait at the point included
+            E2_J=float(es[1]),
+            t3_s=float(ts[2]),
+            E3_J=float(es[2]),
+            t4_s=float(ts[3]),
+            E4_J=float(es[3]),
+        )
+    else:
+        legs = dict.fromkeys(("t1_s", "E1_J", "t2_s", "E2_J", "t3_s", "E3_J", "t4_s", "E4_J"), nan)
+    waypoints = {
+        f"wp{i + 1}_{axis}_m": float(plan.waypoints_m[i][a]) if plan else nan
+        for i in range(4)
+        for a, axis in enumerate("xy")
+    }
+    return {**legs, **waypoints}
 
 
 def _closest_approach(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> float:
