@@ -48,10 +48,12 @@ def _small_file(tmp_path, name="small.toml"):
 
 @pytest.fixture(scope="module")
 def fleet_run(tmp_path_factory):
+    """The command as run by hand, its progress bar on (stderr, captured): the batch test
+    below finds the same bytes from a worker without one."""
     tmp = tmp_path_factory.mktemp("fleet")
     path = _small_file(tmp)
     out = tmp / "run"
-    assert main(["fleet", str(path), "--seed", "3", "--out", str(out)]) == 0
+    assert main(["fleet", str(path), "--seed", "3", "--out", str(out), "--strict"]) == 0
     return path, out
 
 
@@ -67,6 +69,7 @@ def test_a_fleet_run_writes_every_file_and_delivers(fleet_run):
     for k in ("delivered", "aborted", "missed", "failed", "open"):
         assert s[k] == counts.get(k, 0)
     assert s["delivered"] >= 1 and s["battery_failures"] == 0 and s["failed"] == 0
+    assert s["mission_errors"] == 0
     done = orders[orders["outcome"] == "delivered"]
     assert (done["release_time_s"] <= done["drop_time_s"]).all()
     assert (done["drop_time_s"] < done["delivery_time_s"]).all()
@@ -137,14 +140,17 @@ def test_a_batch_of_fleets_gives_the_same_files_as_the_fleet_command(fleet_run, 
     rows = pd.read_parquet(batch / "rows")
     summary = json.loads((out / "summary.json").read_text())
     assert len(rows) == 1 and rows["outcome"][0] == "done"
-    for key in ("orders", "delivered", "battery_failures", "concurrent_missions_max"):
+    keys = ("orders", "delivered", "battery_failures", "mission_errors", "concurrent_missions_max")
+    for key in keys:
         assert rows[key][0] == summary[key], key
     assert json.loads(rows["extra_json"][0])["world"] == summary["world"]
     assert main(["report", str(batch), "--no-figures"]) == 0
     report = (batch / "report" / "report.txt").read_text()
     assert "1 of 1 fleet runs" in report and "battery failures" in report
+    assert "mission errors" in report
     groups = pd.read_csv(batch / "report" / "groups.csv")
     assert groups["delivered"][0] == summary["delivered"]
+    assert groups["mission_errors"][0] == summary["mission_errors"] == 0
     assert groups["deliveries_per_hour"][0] == pytest.approx(summary["deliveries_per_hour"])
 
 
@@ -177,7 +183,7 @@ def test_a_car_removed_sends_its_drone_home_and_the_others_fly_on(tmp_path):
                 removed[d.drone_id] = d.car
                 return
 
-    run = FleetRun(fs, 3, on_step=remove_first_target)
+    run = FleetRun(fs, 3, on_step=remove_first_target, strict=True)
     result = run.run()
     assert removed, "no drone was flying towards a car"
     ((drone, car),) = removed.items()
@@ -187,6 +193,77 @@ def test_a_car_removed_sends_its_drone_home_and_the_others_fly_on(tmp_path):
     assert result.summary.battery_failures == 0  # ... and landed, as did every other drone
     others = [o for o in result.orders if o.car != car]
     assert any(math.isfinite(o.drop_time_s) for o in others)  # the others flew on
+
+
+def _break_one_mission(target: dict[str, int]):
+    """An on_step hook: once at t >= 3 s, the first drone deciding on its car gets a mission
+    whose next step raises (a defect in one drone's mission); `target` learns the drone and
+    its order."""
+
+    def boom() -> bool:
+        raise RuntimeError("injected defect")
+
+    def hook(run: FleetRun) -> None:
+        if target or run.t < 3.0:
+            return
+        for d in run.drones:
+            if d.mission is not None and d.mission.phase == "deciding":
+                d.mission.step = boom  # this mission object only: the other drones' are intact
+                target.update(drone=d.drone_id, order=d.order.order_id, raised_at=run.t + run.ts)
+                return
+
+    return hook
+
+
+@pytest.mark.sumo
+def test_a_mission_that_raises_is_a_mission_error_not_a_battery_failure(tmp_path, capsys):
+    fs = with_fleet(load_fleet_scenario(_small_file(tmp_path), {}), duration_s=20.0, drain_s=60.0)
+    target: dict = {}
+    result = FleetRun(fs, 3, on_step=_break_one_mission(target), progress=True).run()
+    assert target, "no drone was deciding on a car"
+    s = result.summary
+    assert s.mission_errors == 1 and s.battery_failures == 0 and s.failed == 1
+    (error,) = result.mission_errors
+    assert error.startswith(f"t = {target['raised_at']:g} s, {target['drone']}, ")
+    assert error.endswith("mission raised RuntimeError: injected defect")
+    (order,) = [o for o in result.orders if o.order_id == target["order"]]
+    assert order.outcome == "failed"
+    assert order.reason == f"{target['drone']}: mission raised RuntimeError: injected defect"
+    assert order.energy_J > 0  # its flight out and home, charged on landing
+    (log,) = [m for m in result.missions if m.summary["outcome"] == "error"]
+    assert log.summary["drone"] == target["drone"] and log.summary["order_id"] == order.order_id
+    assert log.summary["reason"] == "mission raised RuntimeError: injected defect"
+    # from the step it raised in: flying home, then landed (energy left) and out of service
+    mine = [t for t in result.tracks if t.drone == target["drone"]]
+    after = [t for t in mine if t.time_s >= target["raised_at"] - 1e-9]
+    assert after[0].phase == "returning" and after[-1].phase == "retired"
+    assert {t.phase for t in after} == {"returning", "retired"}
+    assert 0 < after[-1].energy_J < after[0].energy_J
+    flying = ("deciding", "committed", "landing", "aborting")
+    others = {
+        t.drone for t in result.tracks if t.time_s > target["raised_at"] and t.phase in flying
+    }
+    assert others and target["drone"] not in others  # the others flew on
+    bar = capsys.readouterr().err  # the progress bar's last state: the whole run
+    last = bar.replace("\r", "\n").strip().splitlines()[-1]
+    end = f"{result.summary.fleet_time_s:.0f}/{result.summary.fleet_time_s:.0f} s simulated"
+    assert last.startswith("berlin_fleet: 100%|") and end in last
+    assert f"airborne=0, delivered={s.delivered}]" in last
+
+
+@pytest.mark.sumo
+def test_a_strict_fleet_raises_a_missions_error_with_where_it_happened(tmp_path):
+    fs = with_fleet(load_fleet_scenario(_small_file(tmp_path), {}), duration_s=20.0, drain_s=60.0)
+    target: dict = {}
+    run = FleetRun(fs, 3, on_step=_break_one_mission(target), strict=True)
+    with pytest.raises(RuntimeError, match="injected defect") as err:
+        run.run()
+    where = f"t = {target['raised_at']:g} s, {target['drone']}, order {target['order']}"
+    assert any(
+        note.startswith(f"raised by a fleet mission ({where}, car ride_")
+        for note in err.value.__notes__
+    )
+    assert run.mission_errors == [] and run.battery_failures == 0
 
 
 def _fleet_data(**fleet):

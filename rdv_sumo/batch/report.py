@@ -745,7 +745,8 @@ def fleet_group_table(
 ) -> pd.DataFrame:
     """Per group of fleet runs: runs, errors, orders and what became of them (sums), the
     deliveries per hour (mean and its 95 % t interval over the runs), the energy per delivery
-    (mean, J), the most missions at once and the battery failures (sum)."""
+    (mean, J), the most missions at once, the battery failures and the mission errors (sums;
+    the errors are NaN where a run's row predates their count)."""
     from scipy import stats  # the t quantile
 
     out = []
@@ -770,9 +771,18 @@ def fleet_group_table(
             energy_per_delivery_J=float(ran["energy_per_delivery_J"].mean()) if n else math.nan,
             concurrent_missions_max=int(ran["concurrent_missions_max"].max()) if n else 0,
             battery_failures=int(ran["battery_failures"].sum()),
+            mission_errors=_fleet_mission_errors(ran),
         )
         out.append(row)
     return pd.DataFrame(out)
+
+
+def _fleet_mission_errors(ran: pd.DataFrame) -> float:
+    """The runs' missions that raised; NaN when a row has no count (written before fleets
+    counted them apart: they were battery failures then)."""
+    if "mission_errors" not in ran or ran["mission_errors"].isna().any():
+        return math.nan
+    return int(ran["mission_errors"].sum())
 
 
 def _fleet_report(
@@ -800,6 +810,7 @@ def _fleet_report(
         "J/delivery",
         "at once",
         "battery failures",
+        "mission errors",
     ]
     lines = []
     for r in table.to_dict("records"):  # (iterrows would make every count a float)
@@ -815,6 +826,7 @@ def _fleet_report(
                 _num(r["energy_per_delivery_J"]),
                 str(r["concurrent_missions_max"]),
                 str(r["battery_failures"]),
+                _num(r["mission_errors"]),
             ]
         )
     text = (
@@ -822,7 +834,8 @@ def _fleet_report(
             [
                 f"{title}: {len(rows)} of {total} fleet runs in {out}",
                 "orders: sums over the runs; deliveries per hour: mean over the runs [95 % t "
-                "interval]; J/delivery: mean; at once: the most missions flown at once in any run",
+                "interval]; J/delivery: mean; at once: the most missions flown at once in any "
+                "run; mission errors: missions that raised (defects, not battery failures)",
                 _render(header, lines, set(range(len(keys), len(header)))),
             ]
         )

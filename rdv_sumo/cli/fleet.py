@@ -1,9 +1,12 @@
 """`rdv-sumo fleet SCENARIO`: one SUMO run with the scenario's ride-share cars, depots, drones
-and orders; writes orders.parquet, tracks.parquet, summary.json, map.png and timeline.png."""
+and orders; writes orders.parquet, tracks.parquet, summary.json, map.png and timeline.png.
+A progress bar on stderr follows the simulated time (--no-progress: none); a mission that
+raises is counted in mission_errors and listed on stderr (--strict: it stops the run)."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -21,6 +24,7 @@ def human_fleet_summary(s: dict) -> str:
             f"rate       {s['deliveries_per_hour']:.0f} deliveries/h; utilisation "
             f"{s['drone_utilisation']:.2f}; at most {s['concurrent_missions_max']} missions at once",
             f"battery    {s['battery_failures']} failures",
+            f"errors     {s['mission_errors']} missions raised",
         ]
     )
 
@@ -62,8 +66,10 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     fs = load_fleet_scenario(resolve_scenario_path(args.scenario))
     seed = fs.scenario.seed if args.seed is None else args.seed
     out = Path(args.out) if args.out else Path("runs") / f"{fs.name}-seed{seed}"
-    result = run_fleet(fs, seed, gui=args.gui)
+    result = run_fleet(fs, seed, gui=args.gui, strict=args.strict, progress=not args.no_progress)
     written = write_fleet_folder(out, result, figures=not args.no_figures)
+    for error in result.mission_errors:
+        print(f"mission error: {error}", file=sys.stderr)
     print(human_fleet_summary(result.summary.to_dict()))
     print(f"results    {out}/: {', '.join(written)}")
     return 0
@@ -77,4 +83,11 @@ def add_cli(sub: argparse._SubParsersAction, seed_arg: object) -> None:
     p.add_argument("--out", default=None, help="output directory (default: runs/NAME-seedN)")
     p.add_argument("--gui", action="store_true", help="show the run in sumo-gui")
     p.add_argument("--no-figures", action="store_true", help="skip map.png and timeline.png")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a mission that raises stops the run with its traceback (default: it is counted "
+        "in mission_errors and the other drones fly on)",
+    )
     p.set_defaults(func=cmd_fleet)

@@ -17,7 +17,8 @@ from rdv_sumo.mission.loop import Mission
 class Drone:
     """One drone: its depot and drone type (S = S_L = S_A = the depot), its mission and order
     while it flies one, and the time (s, fleet clock) it is ready again once landed.  `energy_J`
-    is the battery now (J); `retired`: a failure took it out of service."""
+    is the battery now (J); `retired`: a battery failure or its mission's error took it out
+    of service."""
 
     drone_id: str
     depot: str

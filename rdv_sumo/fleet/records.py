@@ -46,8 +46,9 @@ class OrderRecord:
 @dataclass(frozen=True)
 class TrackRecord:
     """One drone at the start of one step (s, m, J).  phase: the mission's (deciding,
-    committed, landing, aborting), 'returning' (its mission's time ran out: flying home),
-    'landed' (at its depot, ready), 'turnaround' (landed, not ready yet) or 'retired'."""
+    committed, landing, aborting), 'returning' (its mission's time ran out, or it raised:
+    flying home), 'landed' (at its depot, ready), 'turnaround' (landed, not ready yet) or
+    'retired'."""
 
     time_s: float
     drone: str
@@ -63,7 +64,9 @@ class TrackRecord:
 class FleetSummary:
     """What a fleet run came to: orders by outcome, rates (per hour of the order window),
     energy (J), utilisation (the share of drone-time airborne), the most missions flown at
-    once, battery failures (energy < 0, or a drone not landed at the end), timings (s)."""
+    once, battery failures (energy < 0, or a drone not landed at the end), mission errors
+    (missions that raised: defects, not flight outcomes; see `rdv_sumo.fleet.run`), timings
+    (s)."""
 
     scenario: str
     seed: int
@@ -84,6 +87,7 @@ class FleetSummary:
     concurrent_missions_max: int
     missions_flown: int
     battery_failures: int
+    mission_errors: int
     planner_builds: int
     planner_build_s_median: float | None
     wall_time_s: float

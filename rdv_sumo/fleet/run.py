@@ -13,7 +13,14 @@ A mission that ends returns its drone to the depot (ready again after the turnar
 order is dropped when its drone captured the car, delivered when that car reaches its route's
 end, and after an abort goes back to the queue to wait for the next candidate car (until it has
 been tried `max_attempts` times).  A car that leaves its route sends its drones onto their abort
-paths (the mission sees `car_active = False`); a drone whose mission raises fails alone.
+paths (the mission sees `car_active = False`).
+
+A mission that raises is a defect, not a flight outcome: it is counted in `mission_errors`
+(never as a battery failure), its log kept with outcome "error" and the exception as its
+reason, its order failed (unless its parcel is on the car already), and its drone retired and
+flown home like a drone whose mission's time ran out; the drone is a battery failure only if it
+runs below 0 J or cannot be flown home.  The other drones fly on.  With `strict` the exception
+propagates instead (tests: a defect must not hide in a count).
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -42,10 +50,12 @@ from rdv_sumo.fleet.records import (
 from rdv_sumo.mission.loop import Mission
 from rdv_sumo.mission.profiles import spread_for_mission
 from rdv_sumo.mission.run_files import run_files
+from rdv_sumo.pool import progress_bar
 from rdv_sumo.worlds.base import WorldError
 from rdv_sumo.worlds.sumo.fleet import SumoFleetWorld
 
 _STREAM_ORDERS, _STREAM_DESTINATIONS = 21, 22
+_PROGRESS_EVERY_S = 0.25  # wall time between progress redraws: a step takes milliseconds
 
 
 @dataclass(frozen=True)
@@ -72,6 +82,7 @@ class FleetResult:
     network_file: str = ""
     missions: list[MissionLog] = field(default_factory=list)  # every mission flown, as it ended
     as_flown: dict = field(default_factory=dict)  # the folder's scenario.json
+    mission_errors: list[str] = field(default_factory=list)  # each: when, who and the exception
 
 
 class FleetRun:
@@ -81,11 +92,19 @@ class FleetRun:
         self,
         fs: FleetScenario,
         seed: int,
+        *,
         gui: bool = False,
         on_step: Callable[[FleetRun], None] | None = None,
+        strict: bool = False,
+        progress: bool = False,
     ) -> None:
+        """`strict`: a mission that raises stops the run (else it is counted in
+        `mission_errors` and the others fly on); `progress`: a bar on stderr over the
+        simulated time, with the drones airborne and the orders delivered."""
         self.fs = fs
         self.seed = seed
+        self.strict = strict
+        self.progress = progress
         sc, fleet = fs.scenario, fs.fleet
         self.ts = sc.mission.time_step_s
         self.world = SumoFleetWorld(
@@ -117,6 +136,7 @@ class FleetRun:
         self.missions_flown = 0
         self.mission_logs: list[MissionLog] = []
         self.battery_failures = 0
+        self.mission_errors: list[str] = []  # each: when, which drone, order and car, and why
         self.t = 0.0
 
     def _depot_positions(self) -> dict[str, tuple[float, float]]:
@@ -137,6 +157,19 @@ class FleetRun:
     # -- the clock --------------------------------------------------------------------------
     def run(self) -> FleetResult:
         wall0 = time.perf_counter()
+        fleet, sc = self.fs.fleet, self.fs.scenario
+        # the latest the clock should reach: the last mission dispatched before the drain ends
+        # runs out of time (`_show_progress` follows the clock past it, and snaps at the end)
+        bar = progress_bar(
+            fleet.duration_s + fleet.drain_s + sc.mission.max_duration_s,
+            "s",
+            self.progress,
+            desc=self.fs.name,
+            mininterval=_PROGRESS_EVERY_S,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s simulated "
+            "[{elapsed}<{remaining}, {rate_fmt}{postfix}]",
+        )
+        shown_at = -np.inf
         try:
             self.models.observe(self.world.reset())
             k = 0
@@ -151,7 +184,11 @@ class FleetRun:
                 self._record_tracks()
                 if self.on_step is not None:
                     self.on_step(self)
-                if self._finished():
+                done = self._finished()
+                if self.progress and (done or t0 - shown_at >= _PROGRESS_EVERY_S):
+                    self._show_progress(bar, airborne, done)
+                    shown_at = t0
+                if done:
                     break
                 t1 = time.perf_counter()
                 obs = self.world.step()
@@ -163,11 +200,22 @@ class FleetRun:
                 k += 1
             report = self.world.summary()
         finally:
+            bar.close()
             self.world.close()
         for d in self.drones:  # a drone still flying at the end has not landed: a failure
             if d.flying:
                 self.battery_failures += 1
         return self._result(report, time.perf_counter() - wall0)
+
+    def _show_progress(self, bar: Any, airborne: int, done: bool) -> None:
+        """The bar at the clock now.  The run's length is known only at its end (it stops
+        once every order is closed after the order window, or once the last drones landed
+        after the drain); until then the total is the bound `run` set, or the clock past it
+        (a drone flying home after its mission's time ran out)."""
+        delivered = sum(o.status == "delivered" for o in self.orders)
+        bar.total = self.t if done else max(bar.total, self.t)
+        bar.set_postfix(airborne=airborne, delivered=delivered, refresh=False)
+        bar.update(self.t - bar.n)
 
     @property
     def _closing(self) -> bool:
@@ -223,7 +271,12 @@ class FleetRun:
                 continue
             m = d.mission
             if d.returning:
-                if m.fly_home_step() or m.uas.depleted:
+                try:
+                    home = m.fly_home_step()
+                except Exception as exc:
+                    self._raised_flying_home(d, exc)
+                    continue
+                if home or m.uas.depleted:
                     self._landed(d)
                 continue
             try:
@@ -317,12 +370,14 @@ class FleetRun:
         else:
             self._landed(d)
 
-    def _keep_log(self, d: Drone, mission: Mission) -> None:
+    def _keep_log(self, d: Drone, mission: Mission, *, error: str = "") -> None:
         """A mission's summary and log as it ends (or is replaced in the air), for its folder
-        under missions/ (`rdv-sumo calibrate` reads them like any run's)."""
+        under missions/ (`rdv-sumo calibrate` reads them like any run's, and skips one with
+        outcome "error": a mission that raised, `error` its reason)."""
         assert d.order is not None
         o, sc = d.order, self.fs.scenario
         result = mission.result()
+        raised = dict(outcome="error", reason=error) if error else {}
         who = dict(
             scenario=sc.name,
             seed=self.seed,
@@ -333,15 +388,17 @@ class FleetRun:
         )
         label = f"order{o.order_id}-{d.drone_id}-{o.attempts}"
         files = run_files(sc, self.seed, mission.world, mission.uas_config)
-        self.mission_logs.append(MissionLog(label, {**result.summary, **who}, result.log, files))
+        summary = {**result.summary, **raised, **who}
+        self.mission_logs.append(MissionLog(label, summary, result.log, files))
 
-    def _landed(self, d: Drone) -> None:
-        """The drone is back at its depot (or fell): charge its order, free it."""
+    def _landed(self, d: Drone, *, lost: bool = False) -> None:
+        """The drone is back at its depot, fell, or is `lost` (it could not be flown home):
+        charge its order, free it."""
         assert d.mission is not None and d.order is not None
         uas = d.mission.uas
         d.order.energy_J += float(d.mission_energy0_J - uas.energy_J)
         d.energy_J = float(uas.energy_J)
-        if uas.depleted or uas.min_energy_J < 0:
+        if lost or uas.depleted or uas.min_energy_J < 0:
             self.battery_failures += 1
             d.retired = True
         car = d.car
@@ -353,10 +410,34 @@ class FleetRun:
                 self.models.forget(car)
 
     def _mission_raised(self, d: Drone, exc: Exception) -> None:
-        if d.order is not None and d.order.is_open:
-            d.order.close("failed", f"{d.drone_id}: mission raised {type(exc).__name__}: {exc}")
-        d.mission, d.order, d.retired = None, None, True
-        self.battery_failures += 1
+        """The mission raised: a mission error (see the module's docstring); with `strict`
+        the exception goes on, with where it happened."""
+        assert d.mission is not None and d.order is not None
+        reason = self._mission_error(d, exc)
+        self._keep_log(d, d.mission, error=reason)
+        if d.order.status == "flying":  # a parcel dropped on the car already is still carried
+            d.order.close("failed", f"{d.drone_id}: {reason}")
+        d.retired = True  # out of service: the defect may be in its own state
+        d.returning = True  # lands first (`_fly_agents`), charged and checked as any drone
+
+    def _raised_flying_home(self, d: Drone, exc: Exception) -> None:
+        """Flying home raised: the drone cannot be flown, it never lands (a battery failure).
+        A mission error unless the drone flew home because its mission raised (it is retired
+        then, and that error was counted) rather than because its time ran out."""
+        if not d.retired:
+            self._mission_error(d, exc)
+        self._landed(d, lost=True)
+
+    def _mission_error(self, d: Drone, exc: Exception) -> str:
+        """Count the exception as a mission error (or raise it, with `strict`); its reason."""
+        assert d.order is not None
+        where = f"t = {self.t:g} s, {d.drone_id}, order {d.order.order_id}, car {d.car}"
+        if self.strict:
+            exc.add_note(f"raised by a fleet mission ({where})")
+            raise exc
+        reason = f"mission raised {type(exc).__name__}: {exc}"
+        self.mission_errors.append(f"{where}: {reason}")
+        return reason
 
     # -- dispatch ---------------------------------------------------------------------------
     def _dispatch(self) -> int:
@@ -490,6 +571,7 @@ class FleetRun:
             concurrent_missions_max=self.concurrent_max,
             missions_flown=self.missions_flown,
             battery_failures=self.battery_failures,
+            mission_errors=len(self.mission_errors),
             planner_builds=len(builds),
             planner_build_s_median=statistics.median(builds) if builds else None,
             wall_time_s=wall_s,
@@ -505,6 +587,7 @@ class FleetRun:
             str(self.world.base.network_path),
             self.mission_logs,
             self._as_flown(),
+            mission_errors=list(self.mission_errors),
         )
 
     def _as_flown(self) -> dict:
@@ -527,10 +610,18 @@ class FleetRun:
         }
 
 
-def run_fleet(fs: FleetScenario, seed: int | None = None, gui: bool = False) -> FleetResult:
-    """Build and run the fleet scenario `fs` (seed: the scenario's unless given)."""
+def run_fleet(
+    fs: FleetScenario,
+    seed: int | None = None,
+    *,
+    gui: bool = False,
+    strict: bool = False,
+    progress: bool = False,
+) -> FleetResult:
+    """Build and run the fleet scenario `fs` (seed: the scenario's unless given; `strict`,
+    `progress`: see `FleetRun`)."""
     seed = fs.scenario.seed if seed is None else seed
-    return FleetRun(fs, seed, gui=gui).run()
+    return FleetRun(fs, seed, gui=gui, strict=strict, progress=progress).run()
 
 
 def with_fleet(fs: FleetScenario, **changes: object) -> FleetScenario:
