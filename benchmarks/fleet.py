@@ -8,7 +8,8 @@ learning, SUMO: `fleet_step_ms`) and how many drones solved an OCP in it.  `per_
 `realtime_factor` is simulated seconds per wall second of the clock's loop (one core).
 `solve_ms_per_mission` is the same median of the time in `planner.solve` calls alone (the
 solver, the parameters and the plan) per drone that solved: the floor under `per_mission_ms`.
-`*_at_50`: the same figures over the steps with at least 50 drones airborne.
+`*_at_50`: the same figures over the steps with at least 50 drones airborne.  Every run is
+strict: a mission that raises stops the benchmark rather than leave a fleet short of a drone.
 `--sizes 1,5,20,50` also runs the scenario with that many drones (spread over the depots,
 shorter order window `--size-duration`) and prints deliveries per hour for each.  The last line
 printed is one JSON object with the figures.
@@ -83,7 +84,7 @@ def main_run(fs, seed: int, name: str) -> dict:
     RendezvousPlanner.solve = timed_solve  # type: ignore[method-assign]
     try:
         t0 = time.perf_counter()
-        result = FleetRun(fs, seed, on_step=on_step).run()
+        result = FleetRun(fs, seed, on_step=on_step, strict=True).run()
         wall = time.perf_counter() - t0
     finally:
         RendezvousPlanner.solve = solve  # type: ignore[method-assign]
@@ -182,7 +183,7 @@ def main() -> None:
         rates = {}
         for n in (int(v) for v in args.sizes.split(",")):
             sized = with_fleet(spread_drones(fs, n), duration_s=args.size_duration)
-            r = FleetRun(sized, args.seed).run().summary
+            r = FleetRun(sized, args.seed, strict=True).run().summary
             rates[str(n)] = round(r.deliveries_per_hour, 1)
             print(
                 f"{n:3d} drones: {r.delivered}/{r.orders} delivered, "
@@ -199,7 +200,7 @@ def main() -> None:
                 duration_s=args.sweep_duration,
                 drain_s=args.sweep_drain,
             )
-            r = FleetRun(sized, seed, on_step=progress).run().summary
+            r = FleetRun(sized, seed, on_step=progress, strict=True).run().summary
             failures += r.battery_failures
             delivered, orders = delivered + r.delivered, orders + r.orders
             print(

@@ -266,6 +266,27 @@ def test_a_strict_fleet_raises_a_missions_error_with_where_it_happened(tmp_path)
     assert run.mission_errors == [] and run.battery_failures == 0
 
 
+def test_the_fleet_report_sums_mission_errors_apart_from_battery_failures():
+    from rdv_sumo.batch.report import fleet_group_table
+
+    counts = dict(orders=4, delivered=2, aborted=1, missed=0, failed=1, open=0)
+    run = dict(outcome="done", deliveries_per_hour=120.0, energy_per_delivery_J=9e3, **counts)
+    run.update(concurrent_missions_max=3, battery_failures=1)
+    rows = pd.DataFrame(
+        [
+            {**run, "size": "s", "mission_errors": 2},
+            {**run, "size": "s", "mission_errors": 0},
+            {**run, "size": "l", "mission_errors": 1},
+            {**run, "size": "l"},  # a row written before fleets counted mission errors
+            {"outcome": "error", "size": "l"},  # a fleet that could not run
+        ]
+    )
+    small, large = fleet_group_table(rows, ["size"], None).to_dict("records")
+    assert (small["runs"], small["battery_failures"], small["mission_errors"]) == (2, 2, 2)
+    assert (large["runs"], large["errors"], large["battery_failures"]) == (2, 1, 2)
+    assert math.isnan(large["mission_errors"])  # unknown, not 1: the old row's are unknown
+
+
 def _fleet_data(**fleet):
     data = read_toml(resolve_scenario_path("berlin_fleet"))
     data["fleet"].update(fleet)

@@ -24,7 +24,7 @@ def human_fleet_summary(s: dict) -> str:
             f"rate       {s['deliveries_per_hour']:.0f} deliveries/h; utilisation "
             f"{s['drone_utilisation']:.2f}; at most {s['concurrent_missions_max']} missions at once",
             f"battery    {s['battery_failures']} failures",
-            f"errors     {s['mission_errors']} missions raised",
+            f"errors     {s['mission_errors']} mission(s) raised",
         ]
     )
 
