@@ -195,10 +195,10 @@ def test_a_car_removed_sends_its_drone_home_and_the_others_fly_on(tmp_path):
     assert any(math.isfinite(o.drop_time_s) for o in others)  # the others flew on
 
 
-def _break_one_mission(target: dict[str, int]):
+def _break_one_mission(target: dict[str, int], *, home_too: bool = False):
     """An on_step hook: once at t >= 3 s, the first drone deciding on its car gets a mission
-    whose next step raises (a defect in one drone's mission); `target` learns the drone and
-    its order."""
+    whose next step raises (a defect in one drone's mission), and, with `home_too`, whose
+    flight home raises as well; `target` learns the drone, its order and when it raises."""
 
     def boom() -> bool:
         raise RuntimeError("injected defect")
@@ -209,6 +209,8 @@ def _break_one_mission(target: dict[str, int]):
         for d in run.drones:
             if d.mission is not None and d.mission.phase == "deciding":
                 d.mission.step = boom  # this mission object only: the other drones' are intact
+                if home_too:
+                    d.mission.fly_home_step = boom
                 target.update(drone=d.drone_id, order=d.order.order_id, raised_at=run.t + run.ts)
                 return
 
@@ -249,6 +251,22 @@ def test_a_mission_that_raises_is_a_mission_error_not_a_battery_failure(tmp_path
     end = f"{result.summary.fleet_time_s:.0f}/{result.summary.fleet_time_s:.0f} s simulated"
     assert last.startswith("berlin_fleet: 100%|") and end in last
     assert f"airborne=0, delivered={s.delivered}]" in last
+
+
+@pytest.mark.sumo
+def test_a_drone_that_cannot_be_flown_home_after_its_mission_raised_is_a_battery_failure(
+    tmp_path,
+):
+    fs = with_fleet(load_fleet_scenario(_small_file(tmp_path), {}), duration_s=20.0, drain_s=60.0)
+    target: dict = {}
+    result = FleetRun(fs, 3, on_step=_break_one_mission(target, home_too=True)).run()
+    assert target, "no drone was deciding on a car"
+    s = result.summary
+    assert s.mission_errors == 1 and s.battery_failures == 1  # one defect; its drone is lost
+    assert result.mission_errors[0].startswith(f"t = {target['raised_at']:g} s, ")
+    mine = [t for t in result.tracks if t.drone == target["drone"]]
+    after = [t.phase for t in mine if t.time_s >= target["raised_at"] - 1e-9]
+    assert after[:2] == ["returning", "retired"] and set(after) == {"returning", "retired"}
 
 
 @pytest.mark.sumo

@@ -273,7 +273,7 @@ class FleetRun:
             if d.returning:
                 try:
                     home = m.fly_home_step()
-                except Exception as exc:
+                except Exception as exc:  # the drone is lost, the others fly on (unless strict)
                     self._raised_flying_home(d, exc)
                     continue
                 if home or m.uas.depleted:
@@ -287,7 +287,7 @@ class FleetRun:
                     solved += 1
                     continue  # the new mission flew this step
                 going = m.step() if m.phase != "done" else False
-            except Exception as exc:  # one drone's failure never stops the others
+            except Exception as exc:  # one mission's defect never stops the others (unless strict)
                 self._mission_raised(d, exc)
                 continue
             if m.last_plan is not None:
