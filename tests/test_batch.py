@@ -136,7 +136,7 @@ def test_base_relative_to_the_sweep_file_and_ids_follow_content(tmp_path):
     # the same scenario with other comments and key order: the same missions
     lines = [
         line.split("#")[0].rstrip()
-        for line in HIGH.read_text().splitlines()
+        for line in LOW.read_text().splitlines()
         if not line.lstrip().startswith("#")
     ]
     top = [line for line in lines[:6] if line and not line.startswith("[")]
@@ -145,13 +145,13 @@ def test_base_relative_to_the_sweep_file_and_ids_follow_content(tmp_path):
     (tmp_path / "sc" / "copy.toml").write_text(shuffled + "\n")
     grid = '[grid]\n"planner.kind" = ["risk_aware", "risk_neutral"]\nseed = [0, 1]\n'
     a = load_sweep(_sweep(tmp_path / "sub", 'base = "../sc/copy.toml"\n' + grid))
-    b = load_sweep(_sweep(tmp_path, f'base = "{HIGH}"\n' + grid))
+    b = load_sweep(_sweep(tmp_path, f'base = "{LOW}"\n' + grid))
     assert [t.task_id for t in a.tasks] == [t.task_id for t in b.tasks]
     # setting a key to the base's value is the same mission; another value is another one
     same = load_sweep(
         _sweep(
             tmp_path,
-            f'base = "{HIGH}"\n[grid]\n"risk.max_risk_J" = [200.0, 250.0]'
+            f'base = "{LOW}"\n[grid]\n"risk.max_risk_J" = [200.0, 250.0]'
             f'\n"planner.kind" = ["risk_aware"]\nseed = [0]\n',
             "same.toml",
         )

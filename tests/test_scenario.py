@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import re
 import tomllib
 from pathlib import Path
@@ -17,6 +18,7 @@ from rdv_sumo.mission.scenario import (
     from_table,
     load_scenario,
     parse_scenario,
+    read_scenario,
     read_toml,
 )
 
@@ -384,3 +386,89 @@ def test_profiles_of_shipped_scenarios_go_to_the_user_cache(tmp_path, monkeypatc
     own.parent.mkdir()
     own.write_text(shipped_scenarios()["berlin_adlershof_history"].read_text())
     assert history_file(load_scenario(own)) == (tmp_path / "profiles" / "berlin_adlershof.parquet")
+
+
+# ----------------------------------------------------------------------------------------------
+# base = "...": a scenario that starts from another
+# ----------------------------------------------------------------------------------------------
+
+
+def test_paper_high_risk_is_the_spelled_out_file_it_replaces():
+    """paper_high_risk.toml names paper_low_risk as its base and gives the three values that
+    differ; it loads to exactly the scenario its spelled-out predecessor (kept as test data)
+    gave."""
+    assert "base" in read_toml(HIGH) and len(HIGH.read_text().splitlines()) < 15
+    spelled_out = load_scenario(ROOT / "tests" / "data" / "paper_high_risk_spelled_out.toml")
+    assert load_scenario(HIGH) == dataclasses.replace(spelled_out, source=str(HIGH))
+    assert read_scenario(HIGH) == read_toml(ROOT / "tests/data/paper_high_risk_spelled_out.toml")
+
+
+def test_base_chain_and_relative_path(tmp_path):
+    """A chain of bases, each relative to the file naming it; tables merge key by key, the
+    child's values win, and arrays are replaced whole."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    _write(
+        tmp_path / "a",
+        'base = "paper_low_risk"\nname = "mid"\n[uas]\nmax_speed_mps = 12.0\n',
+        "mid.toml",
+    )
+    leaf = _write(
+        tmp_path / "b",
+        'base = "../a/mid.toml"\nname = "leaf"\n[uas]\nstart_m = [1.0, 2.0]\n'
+        "[planner]\nhorizon_s = 150.0\n",
+        "leaf.toml",
+    )
+    sc = load_scenario(leaf)
+    low = load_scenario(LOW)
+    assert sc.name == "leaf" and sc.source == str(leaf)
+    assert sc.uas == dataclasses.replace(low.uas, max_speed_mps=12.0, start_m=(1.0, 2.0))
+    assert sc.planner == dataclasses.replace(low.planner, horizon_s=150.0)
+    assert (sc.risk, sc.mission, sc.world_config) == (low.risk, low.mission, low.world_config)
+    assert "base" not in read_scenario(leaf)
+    # overrides apply on top of the resolved chain
+    assert load_scenario(leaf, {"uas.max_speed_mps": 9.0}).uas.max_speed_mps == 9.0
+
+
+def test_base_cycle_is_refused_with_the_chain(tmp_path):
+    a = _write(tmp_path, 'base = "b.toml"\nname = "a"\n', "a.toml")
+    _write(tmp_path, 'base = "c.toml"\nname = "b"\n', "b.toml")
+    _write(tmp_path, 'base = "a.toml"\nname = "c"\n', "c.toml")
+    message = _error(a)
+    assert "cycle" in message
+    assert f"{a} -> {tmp_path / 'b.toml'} -> {tmp_path / 'c.toml'} -> {tmp_path / 'a.toml'}" in (
+        message
+    )
+    self_based = _write(tmp_path, 'base = "self.toml"\nname = "s"\n', "self.toml")
+    assert f"{self_based} -> {self_based}" in _error(self_based)
+
+
+def test_missing_base_names_what_was_looked_for(tmp_path):
+    p = _write(tmp_path, 'base = "nowhere/else.toml"\nname = "x"\n')
+    assert str(tmp_path / "nowhere" / "else.toml") in _error(p)
+    p = _write(tmp_path, 'base = "paper_medium_risk"\nname = "x"\n')
+    message = _error(p)
+    assert "'paper_medium_risk' is not a shipped scenario" in message
+    assert "paper_low_risk" in message and 'base = "paper_medium_risk.toml"' in message
+    p = _write(tmp_path, "base = 3\nname = 'x'\n")
+    assert "'base' must be the name of a shipped scenario" in _error(p)
+
+
+def test_a_fleet_scenario_and_a_sweep_start_from_a_base(tmp_path):
+    """`base` works wherever a scenario file is read: fleets, the bases of a sweep and the
+    descriptions `rdv-sumo scenarios` prints."""
+    from rdv_sumo.batch.sweep import load_sweep
+    from rdv_sumo.fleet.config import load_fleet_scenario
+    from rdv_sumo.mission.scenario import scenario_description
+
+    small = _write(tmp_path, 'base = "berlin_fleet"\nname = "small"\n[fleet]\ncars = 7\n', "s.toml")
+    fleet = load_fleet_scenario(small)
+    assert fleet.name == "small" and fleet.fleet.cars == 7
+    assert [d.name for d in fleet.fleet.depots] == [
+        d["name"] for d in read_toml(ROOT / "scenarios" / "berlin_fleet.toml")["fleet"]["depots"]
+    ]
+    sweep = _write(tmp_path, 'base = "s.toml"\n[grid]\nseed = [0, 1]\n', "sweep.toml")
+    assert [t.scenario["fleet"]["cars"] for t in load_sweep(sweep).tasks] == [7, 7]
+    assert (
+        scenario_description(HIGH) == "Paper road p(θ) = (θ, θ), driver a = 1.3, speed noise σ = 6"
+    )

@@ -55,6 +55,7 @@ from rdv_sumo.mission.scenario import (
     ScenarioError,
     apply_overrides,
     parse_scenario,
+    read_scenario,
     read_toml,
 )
 from rdv_sumo.outputs import canonical_json
@@ -376,7 +377,7 @@ def parse_sweep(
                     f"{bpath}); paths are relative to the sweep file"
                 )
             try:
-                bdata = read_toml(bpath)
+                bdata = read_scenario(bpath)
             except ScenarioError as err:
                 raise SweepError(f"{where}: base {base!r}: {err}") from None
             bases[base] = {"path": str(bpath.resolve()), "name": bdata.get("name"), "data": bdata}

@@ -52,7 +52,14 @@ class BufferedNormals:
 
 @dataclass(frozen=True)
 class MeasurementModel:
-    """Noise standard deviations: θ in m, θ̇ in m/s."""
+    """Noise standard deviations: θ in m, θ̇ in m/s.
+
+    Attributes:
+        speed_noise_std_mps: σ, the noise on each measured speed θ̇; the regression assumes
+            the same σ.  Must be > 0.
+        position_noise_std_m: The noise on each measured position θ along the route (0:
+            exact).  Must be ≥ 0.
+    """
 
     speed_noise_std_mps: float = 3.0
     position_noise_std_m: float = 0.0

@@ -89,7 +89,32 @@ class _Buffered:
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """OCP settings (s for times).  `kind` selects the planner variant (`VARIANTS`)."""
+    """OCP settings (s for times).  `kind` selects the planner variant (`VARIANTS`).
+
+    Attributes:
+        kind: The planner.  `risk_aware`: the paper's (variance cost and the risk check);
+            `risk_neutral`: no variance cost, no risk check, commits to the mean;
+            `robust`: the energy and speed rows must hold at both ends of the confidence
+            bound; `prior_only`: no learning, the historical profile alone; `pursuit`:
+            constant-bearing interception with an energy-return check, no prediction.
+        horizon_s: t_max, the latest time (from now) a plan may end.
+        dwell_time_s: t_c, the shortest a leg may last.  In (0, horizon_s / 3], and at
+            least `[mission] time_step_s`.
+        decision_time_s: ε: the UAS decides (proceed or abort) once the planned time to the
+            point of no return t₁ ≤ ε.  At least dwell_time_s.
+        variance_weight: w_var, the cost per m² of Var[θ_d(T_R)], the variance of the car's
+            predicted position at the rendezvous.  Must be ≥ 0.
+        decision_time_weight: w_t₁, the reward per second of t₁: later decisions see more
+            of the car.  Must be ≥ 0.
+        solver: `sqp`: a warm-started SQP (compiled when a C compiler is found), Ipopt
+            when it fails; `ipopt`: Ipopt alone.
+        max_iterations: The solver's iteration limit per solve.  At least 1.
+        abort_time_weight: A tiny cost per second of the abort leg t₄: of otherwise equal
+            plans, the one with the fastest way home.  In [0, 0.1].
+        commit_energy_weight: Cost per J of the meeting and landing legs in the plans made
+            after proceeding; used with `[mission] commit_course = "replan"` only.
+            Must be ≥ 0.
+    """
 
     kind: PlannerKind = "risk_aware"
     horizon_s: float = 200.0

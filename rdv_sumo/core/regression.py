@@ -456,12 +456,34 @@ def make_psi(
 
 @dataclass(frozen=True)
 class RegressionConfig:
-    """Basis and prior.  Prior: w ~ N(prior_mean, prior_variance·I); speeds in m/s.
+    """The Bayesian linear regression θ̇_d = wᵀφ(θ̇_h) and the predictive model built on it.
+    Prior: w ~ N(prior_mean, prior_variance·I); speeds in m/s.
 
-    `prior_mean` is empty for a zero mean, else one value per basis function.
+    Attributes:
+        basis: φ: `polynomial` (1, h, …, h^degree) or `rff` (random Fourier features of a
+            squared-exponential kernel).
+        degree: The polynomial basis's degree (1: φ(h) = [1, h]).  At least 1.
+        prior_mean: μ₀, one value per basis function; empty for a zero mean.
+        prior_variance: Σ_m = prior_variance·I, the prior's covariance.  Must be > 0.
+        rff_features: The number of random Fourier features (basis `rff`).  At least 1.
+        rff_lengthscale_mps: ℓ, the kernel's lengthscale in speed (basis `rff`).  Must be > 0.
+        rff_signal_std_mps: s, the kernel's signal standard deviation (basis `rff`).
+        rff_seed: The seed the random features are drawn from (basis `rff`).
+        prior_source: `config`: the prior above; `history`: the prior fitted from SUMO probe
+            cars, read from the profile file (`[history] kind = "file"`).
+        model: The predictive variance.  `paper`: Var = ψᵀΣψ (+ Var θ₀) at the assumed
+            noise σ; `calibrated`: the noise variance learned on line and the process spread
+            σ²_proc(T) added, with the measured residual shape (`core/prediction.py`).
+        spread: Where the calibrated model's process spread comes from: `network` (fitted
+            for the network, `networks/registry.toml` or `rdv-sumo history --network-spread`)
+            or `profile` (fitted for the route, in the profile file).
+        noise_prior_samples: The calibrated model's weight of the assumed σ² in the learned
+            noise, in samples.  Must be > 0.
+        shape: The calibrated model's residual law: `network` (the quantiles measured for
+            the network, `core/shape.py`) or `gaussian`.
     """
 
-    basis: str = "polynomial"  # polynomial | rff
+    basis: str = "polynomial"
     degree: int = 1
     prior_mean: tuple[float, ...] = ()
     prior_variance: float = 200.0
@@ -469,13 +491,10 @@ class RegressionConfig:
     rff_lengthscale_mps: float = 5.0
     rff_signal_std_mps: float = 1.0
     rff_seed: int = 0
-    prior_source: str = "config"  # config: the values above | history: fitted from SUMO probes
-    # paper: Var = ψᵀΣψ (+ Var θ₀) at the assumed noise | calibrated: the noise learned (s²) and
-    # the process spread σ²_proc(T) added (`core.prediction`)
+    prior_source: str = "config"
     model: str = "paper"
-    spread: str = "network"  # calibrated: σ²_proc fitted for the network | for the profile file
-    noise_prior_samples: float = 10.0  # calibrated: the weight of σ₀² in the learned noise
-    # calibrated: the residual quantiles measured for the network (`core.shape`), or a Gaussian
+    spread: str = "network"
+    noise_prior_samples: float = 10.0
     shape: str = "network"
 
     __optional__ = (

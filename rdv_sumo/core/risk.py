@@ -34,15 +34,22 @@ WorstCaseKind = Literal["flyable", "same_times"]
 
 @dataclass(frozen=True)
 class RiskConfig:
-    """`measure` names an entry of RISK_MEASURES; z is the half-width of the two-sided
-    confidence bound in standard deviations (1.96 for 95 %); threshold E_risk^max in J.
+    """The risk check made at the decision (`docs/risk-and-calibration.md`).
 
-    worst_case: "flyable" (the cheapest flight from the UAS's position at the decision, which
-    is where the committed flight starts, that meets a car driving along each end of the
-    bound and then lands, within v_max and t_max) or "same_times" (the
-    paper's reading: legs 2 and 3 to the bound's ends at T_R, in the plan's own t₂ and t₃,
-    whether or not a UAS can fly them).  look_ahead: also decide as soon as waiting one more
-    step would leave the worst case no longer fitting the energy (besides t₁ ≤ ε)."""
+    Attributes:
+        measure: The risk measure ρ, a name in RISK_MEASURES: `downside_potential`, the
+            paper's (the worst case's energy above the mean's inside the bound).
+        confidence_z: z, the half-width of the two-sided confidence bound of the car's
+            predicted position, in standard deviations (1.96 for 95 %).  Must be > 0.
+        max_risk_J: E_risk^max: the UAS proceeds only when ρ ≤ this.  Must be ≥ 0.
+        worst_case: How a bound end's energy is priced.  `flyable`: the cheapest flight
+            from where the UAS is at the decision (where the committed flight starts) that
+            meets a car driving along that end of the bound and then lands, within v_max and
+            t_max; `same_times`: the paper's reading, legs 2 and 3 to the bound's ends at
+            T_R in the plan's own t₂ and t₃, whether or not a UAS can fly them.
+        look_ahead: Also decide as soon as waiting one more step would leave the worst case
+            no longer fitting the energy (besides t₁ ≤ ε).
+    """
 
     measure: str = "downside_potential"
     confidence_z: float = 1.96

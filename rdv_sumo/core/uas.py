@@ -11,7 +11,23 @@ from rdv_sumo.core.energy import segment_energy_J
 
 @dataclass(frozen=True)
 class UASConfig:
-    """Vehicle and battery.  Positions in network metres; energies in J; α in W/kg."""
+    """Vehicle and battery.  Positions in network metres; energies in J; α in W/kg.
+
+    Attributes:
+        start_m: Where the UAS takes off, [x, y] m.  On a geo-referenced network
+            `start_lonlat = [lon, lat]` (degrees) may be given instead.
+        landing_m: S_L, where it lands after the drop, [x, y] m (or `landing_lonlat`).
+        abort_m: S_A, where it flies when it aborts, [x, y] m (or `abort_lonlat`).
+        max_speed_mps: v_max, the bound on the commanded speed ‖v‖.  Must be > 0.
+        initial_energy_J: E_r, the battery's energy at take-off.  Must be > 0.
+        reserve_energy_J: Energy never planned into: every plan, and the abort path, keep
+            it.  In [0, initial_energy_J).
+        hover_coeff_W_per_kg: α in the power model P = m‖v‖²/2 + α·m: what staying
+            airborne costs per kg.  Must be ≥ 0.
+        loaded_mass_kg: m on the legs flown with the parcel (to the PNR, to the car, the
+            abort path).  Must be > 0.
+        unloaded_mass_kg: m on the landing leg, after the drop.  Must be > 0.
+    """
 
     start_m: tuple[float, float] = (500.0, 0.0)
     landing_m: tuple[float, float] = (500.0, 0.0)

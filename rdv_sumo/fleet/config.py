@@ -17,7 +17,7 @@ from rdv_sumo.mission.scenario import (
     apply_overrides,
     from_table,
     parse_scenario,
-    read_toml,
+    read_scenario,
 )
 
 MAX_RADIUS_M = 300.0  # a car is a candidate when its route ends this close to the destination
@@ -25,8 +25,14 @@ MAX_RADIUS_M = 300.0  # a car is a candidate when its route ends this close to t
 
 @dataclass(frozen=True)
 class DepotConfig:
-    """A depot: where its drones start, land and abort to (network m, or lon/lat in degrees
-    on a geo-referenced network), and how many drones it holds."""
+    """A depot (`[[fleet.depots]]`): its drones start, land and abort to it.
+
+    Attributes:
+        name: The depot's name, unique in the fleet; orders name it.
+        drones: How many drones it holds.  In [1, 1000].
+        position_m: Where it is, [x, y] network m.  Give this or `lonlat`.
+        lonlat: Where it is, [lon, lat] in degrees, on a geo-referenced network.
+    """
 
     name: str
     drones: int
@@ -46,8 +52,13 @@ class DepotConfig:
 
 @dataclass(frozen=True)
 class OrderSpec:
-    """One listed order: released at `release_s` (s after the fleet starts) at the depot named
-    `depot`, for the destination `destination_m` (network m)."""
+    """One listed order (`[[fleet.orders]]`), besides the random ones.
+
+    Attributes:
+        release_s: When it appears, s after the fleet's clock starts.  Must be ≥ 0.
+        depot: The name of the depot it appears at.
+        destination_m: Where the parcel goes, [x, y] network m.
+    """
 
     release_s: float
     depot: str
@@ -62,26 +73,39 @@ class OrderSpec:
 class FleetConfig:
     """The `[fleet]` table (s, m; rates per hour).
 
-    cars: ride-share cars on the roads at any time (K); a car that ends its trip is replaced.
-    route_pool: routes drawn by seed for them ([sumo.target] min/max_route_length_m).
-    stagger_s: the first cars depart spread over this long before the fleet's clock starts.
-    duration_s: orders are released in [0, duration_s); then the fleet drains until every
-    order is closed and every drone has landed, dispatching for at most drain_s more (then
-    the flying drones land and what is still open stays open).
-    order_rate_per_h: Poisson rate of orders over all depots (each at a depot drawn uniformly,
-    to a destination drawn on the roads independently of the cars); `orders` lists more.
-    radius_m (R ≤ 300): a car is a candidate when its route ends this close to the destination
-    and at least min_remaining_route_m of it is still ahead.
-    max_candidates: the nearest candidates the dispatcher plans for (one OCP each).
-    drones_per_car: at most this many drones sent to one car at once.
-    turnaround_s: a landed drone is ready again this long after landing, battery full.
-    max_attempts: an order whose drone aborted waits for the next candidate car and is retried
-    until it has been tried this often, then counts as aborted.  wait_in_air: the aborting drone
-    first plans for the next candidate cars from where it is, with the energy it has left
-    (flying its abort path home while none is acceptable); else, once home, the order waits
-    at the depot for the next ready drone.
-    order_timeout_s: an order no drone or car can take this long after it was released (or
-    last aborted) is missed.
+    Attributes:
+        cars: Ride-share cars on the roads at any time (K); a car that ends its trip is
+            replaced.  In [1, 5000].
+        depots: The depots, `[[fleet.depots]]`; at least one, names unique.
+        duration_s: Orders are released in [0, duration_s); then the fleet drains until
+            every order is closed and every drone has landed.  In [1, 86400].
+        order_rate_per_h: Poisson rate of orders over all depots, each at a depot drawn
+            uniformly, to a destination drawn on the roads independently of the cars.
+            In [0, 100000]; 0 needs `orders`.
+        orders: Listed orders, `[[fleet.orders]]`, besides the random ones.
+        route_pool: Routes drawn by seed for the cars (lengths from `[sumo.target]`
+            min/max_route_length_m).  In [1, 5000].
+        stagger_s: The first cars depart spread over this long before the fleet's clock
+            starts.  In [0, 3600].
+        drain_s: After duration_s, dispatch goes on for at most this long; then the flying
+            drones land and what is still open stays open.  In [0, 86400].
+        radius_m: R: a car is a candidate for an order when its route ends this close to
+            the destination.  In [1, 300].
+        min_remaining_route_m: A candidate car also has at least this much of its route
+            still ahead.  In [0, 100000].
+        max_candidates: The nearest candidates the dispatcher plans for (one OCP each).
+            In [1, 50].
+        drones_per_car: At most this many drones fly to one car at once.  In [1, 100].
+        turnaround_s: A landed drone is ready again this long after landing, battery full.
+            In [0, 86400].
+        max_attempts: An order whose drone aborted is retried with the next candidate car
+            until it has been tried this often, then counts as aborted.  In [1, 100].
+        wait_in_air: The aborting drone first plans for the next candidate cars from where
+            it is, with the energy it has left (flying its abort path home while none is
+            acceptable); false: once home, the order waits at the depot for the next ready
+            drone.
+        order_timeout_s: An order no drone and car can take this long after its release (or
+            its last abort) is missed.  In [0, 86400].
     """
 
     cars: int
@@ -155,8 +179,9 @@ class FleetScenario:
 def load_fleet_scenario(
     path: str | FsPath, overrides: dict[str, Any] | None = None
 ) -> FleetScenario:
-    """Read and validate a fleet scenario file; `overrides` are dotted keys applied first."""
-    data = apply_overrides(read_toml(path), overrides or {})
+    """Read and validate a fleet scenario file (its `base` chain resolved); `overrides` are
+    dotted keys applied first."""
+    data = apply_overrides(read_scenario(path), overrides or {})
     return parse_fleet_scenario(data, str(path))
 
 

@@ -54,7 +54,22 @@ Phase = Literal["deciding", "pursuing", "committed", "landing", "aborting", "don
 
 @dataclass(frozen=True)
 class MissionConfig:
-    """Loop settings: T_s and durations in s, distances in m."""
+    """Loop settings: T_s and durations in s, distances in m.
+
+    Attributes:
+        time_step_s: T_s, the step of the loop (explicit Euler for the UAS); on SUMO also
+            SUMO's step length.  Must be > 0 and at most `[planner] dwell_time_s`.
+        warmup_steps: Steps the car is measured before the first plan.  Must be ≥ 0.
+        capture_radius_m: The rendezvous happens when UAS and car come this close.
+            Must be > 0.
+        max_duration_s: A mission not landed by then is a failure.  Must be > 0.
+        landing_tolerance_m: Landed when this close to the landing (or abort) point.
+            Must be > 0.
+        commit_course: The flight after proceeding.  `replan`: re-solve the OCP every step
+            with t₁ = 0 and fly to the mean prediction (the paper); `hold`: the waiting
+            course, ahead of the bound's fast end, then hover until the car passes
+            (`core/hold.py`).
+    """
 
     time_step_s: float = 1.0
     warmup_steps: int = 30

@@ -35,8 +35,19 @@ class ScenarioError(UserError):
 
 @dataclass(frozen=True)
 class HistoryConfig:
-    """Where θ̇_h(t) comes from: `linear_decay` (the paper's v₀(1 − t/T)), `speed_limits`
-    (the SUMO route's limits), or `file` (a Parquet profile made by `rdv-sumo history`)."""
+    """Where the historical speed profile θ̇_h(t) comes from.
+
+    Attributes:
+        kind: `linear_decay`: the paper's θ̇_h(t) = v₀(1 − t/T); `speed_limits`: the SUMO
+            route's speed limits; `file`: a Parquet profile made by `rdv-sumo history`.
+        initial_speed_mps: v₀ of `linear_decay`.  Must be > 0.
+        decay_time_s: T of `linear_decay`.  Must be > 0.
+        file: The profile of `kind = "file"`.  A relative path is taken from the scenario's
+            folder; for a shipped scenario, from the user cache
+            (`$RDV_SUMO_CACHE/profiles` or `~/.cache/rdv-sumo/profiles`).
+        make_if_missing: Make a missing profile on the spot (`rdv-sumo history`, some
+            minutes of SUMO runs) instead of stopping with an error.
+    """
 
     kind: Literal["linear_decay", "speed_limits", "file"] = "linear_decay"
     initial_speed_mps: float = 10.0
@@ -51,6 +62,32 @@ class HistoryConfig:
             raise ValueError("initial_speed_mps and decay_time_s must be positive")
         if self.kind == "file" and not self.file:
             raise ValueError("kind = 'file' needs file = 'path/to/profile.parquet'")
+
+
+@dataclass(frozen=True)
+class ScenarioHead:
+    """The keys at the top of a scenario file, above its tables.
+
+    `parse_scenario` checks them; `base` is resolved before, by `read_scenario`.
+
+    Attributes:
+        base: Start from this scenario and change only what this file gives: the name of a
+            shipped scenario, or a path to a .toml file relative to this file's folder.
+        name: The scenario's name: it names the output folder (`runs/NAME-seedN/`) and
+            appears in the summaries.
+        description: One line for `rdv-sumo scenarios`.
+        world: Where the car drives: `synthetic` (the paper's straight road, table
+            `[synthetic]`) or `sumo` (a SUMO network with traffic, table `[sumo]`).
+        seed: Seeds the world, the measurement noise and SUMO.  In [0, 2³¹).
+    """
+
+    name: str
+    world: str
+    seed: int
+    description: str = ""
+    base: str = ""
+
+    __optional__ = ("description", "base")
 
 
 @dataclass(frozen=True)
@@ -72,7 +109,7 @@ class Scenario:
     uas_lonlat: tuple[tuple[str, tuple[float, float]], ...] = ()
 
 
-_TOP_KEYS = {"name", "description", "world", "seed"}
+_TOP_KEYS = {f.name for f in dataclasses.fields(ScenarioHead)} - {"base"}  # resolved by now
 _SECTIONS: dict[str, type] = {
     "uas": UASConfig,
     "planner": PlannerConfig,
@@ -261,17 +298,82 @@ def resolve_scenario_path(name_or_path: str | FsPath | None) -> FsPath:
     )
 
 
+def merge_tables(base: dict[str, Any], child: dict[str, Any]) -> dict[str, Any]:
+    """`base` with `child` written over it: tables merge key by key, the child's values win;
+    anything else (numbers, strings, arrays, arrays of tables) the child replaces whole."""
+    out = copy.deepcopy(base)
+    for key, value in child.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_tables(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _base_path(base: Any, child: FsPath) -> FsPath:
+    """The file that `base = "..."` in `child` names: a path (relative to `child`'s folder)
+    when it ends in .toml or has a folder in it, else the name of a shipped scenario."""
+    if not isinstance(base, str) or not base:
+        raise ScenarioError(
+            f"{child}: 'base' must be the name of a shipped scenario or a path to a .toml "
+            f"file, got {base!r}"
+        )
+    if base.endswith(".toml") or "/" in base or "\\" in base:
+        path = FsPath(base).expanduser()
+        path = path if path.is_absolute() else child.parent / path
+        if not path.is_file():
+            raise ScenarioError(
+                f"{child}: base {base!r} not found: there is no file {path} (a path is "
+                f"taken relative to the folder of the file that names it)"
+            )
+        return path
+    shipped = shipped_scenarios()
+    if base not in shipped:
+        raise ScenarioError(
+            f"{child}: base {base!r} is not a shipped scenario ({', '.join(shipped)}); "
+            f'for a file of your own give its path, e.g. base = "{base}.toml"'
+        )
+    return shipped[base]
+
+
+def read_scenario(path: str | FsPath) -> dict[str, Any]:
+    """A scenario file's tables with its `base` chain resolved: each file is merged over the
+    one its `base = "..."` names (`merge_tables`), so a scenario says only what differs."""
+    path = FsPath(path)
+    seen: list[FsPath] = []  # resolved, to recognise a file reached twice
+    shown: list[str] = []  # as named, for the message
+    layers: list[dict[str, Any]] = []
+    while True:
+        shown.append(str(path))
+        if path.resolve() in seen:
+            raise ScenarioError(
+                f"{shown[0]}: the scenarios' bases form a cycle: {' -> '.join(shown)}; "
+                f"remove one of these 'base' lines"
+            )
+        seen.append(path.resolve())
+        data = read_toml(path)
+        layers.append(data)
+        if "base" not in data:
+            break
+        path = _base_path(data.pop("base"), path)
+    merged: dict[str, Any] = {}
+    for layer in reversed(layers):
+        merged = merge_tables(merged, layer)
+    return merged
+
+
 def scenario_description(path: FsPath) -> str:
     """The `description` line of a scenario file ('' when it has none or cannot be read)."""
     try:
-        return str(read_toml(path).get("description", ""))
+        return str(read_scenario(path).get("description", ""))
     except ScenarioError:
         return ""
 
 
 def load_scenario(path: str | FsPath, overrides: dict[str, Any] | None = None) -> Scenario:
-    """Read and validate a scenario file; `overrides` are dotted keys applied first."""
-    data = read_toml(path)
+    """Read and validate a scenario file (its `base` chain resolved); `overrides` are dotted
+    keys applied first."""
+    data = read_scenario(path)
     return parse_scenario(apply_overrides(data, overrides or {}), str(path))
 
 

@@ -19,7 +19,19 @@ from rdv_sumo.worlds.base import Observation, WorldError
 
 @dataclass(frozen=True)
 class SyntheticWorldConfig:
-    """Road p(θ) = origin + θ·direction (m), θ ∈ [0, length]; driver factor a; clock in s."""
+    """Road p(θ) = origin + θ·direction (m), θ ∈ [0, length]; driver factor a; clock in s.
+
+    Attributes:
+        road_origin_m: p(0), the road's start, [x, y] m.
+        road_direction: The road's direction [dx, dy] per metre of θ (the paper's (1, 1)).
+            Must be non-zero.
+        road_length_m: θ runs over [0, road_length_m].  Must be > 0.
+        driver_speed_factor: a: the car drives θ̇_d = a·θ̇_h(t), the historical profile
+            scaled.  Must be > 0.
+        start_time_s: When the car starts being measured; negative times are the warm-up
+            before the mission starts at t = 0.
+        theta_at_time_zero_m: θ, the car's position on the road, when the mission starts.
+    """
 
     road_origin_m: tuple[float, float] = (0.0, 0.0)
     road_direction: tuple[float, float] = (1.0, 1.0)

@@ -44,27 +44,28 @@ def _as_tuples(obj: object) -> None:
 
 @dataclass(frozen=True)
 class DemandConfig:
-    """Background traffic, generated with SUMO's randomTrips.py and routed with duarouter."""
+    """Background traffic, generated with SUMO's randomTrips.py and routed with duarouter.
+
+    Attributes:
+        periods: Demand intervals as [begin_s, end_s, vehicles_per_hour] in simulation time (s
+            since SUMO started; the target car departs at `warmup_s`). Several rows express rush
+            hours, e.g. [[0, 900, 400], [900, 1800, 1200]]. An empty list means no background
+            traffic.
+        scale: Multiplier on every period's vehicles_per_hour (one knob for batch sweeps of traffic
+            intensity). Range [0, 100].
+        fringe_factor: How much more likely a trip starts/ends on an edge at the network's border
+            than inside (randomTrips --fringe-factor); > 1 gives through traffic. Range [1, 100].
+        min_trip_distance_m: Minimum straight-line distance between a trip's origin and destination,
+            m (randomTrips --min-distance). Range [0, 10000].
+        random_depart: Departures uniformly random within each period (true) or evenly spaced
+            (false).
+    """
 
     periods: tuple[tuple[float, float, float], ...] = ((0.0, 3600.0, 600.0),)
-    """Demand intervals as (begin_s, end_s, vehicles_per_hour) in simulation time (s since SUMO
-    started; the target car departs at `warmup_s`).  Several rows express rush hours, e.g.
-    ((0, 900, 400), (900, 1800, 1200)).  An empty tuple means no background traffic."""
-
     scale: float = 1.0
-    """Multiplier on every period's vehicles_per_hour (one knob for batch sweeps of traffic
-    intensity).  Range [0, 100]."""
-
     fringe_factor: float = 5.0
-    """How much more likely a trip starts/ends on an edge at the network's border than inside
-    (randomTrips --fringe-factor); > 1 gives through traffic.  Range [1, 100]."""
-
     min_trip_distance_m: float = 300.0
-    """Minimum straight-line distance between a trip's origin and destination, m (randomTrips
-    --min-distance).  Range [0, 10000]."""
-
     random_depart: bool = True
-    """Departures uniformly random within each period (True) or evenly spaced (False)."""
 
     def __post_init__(self) -> None:
         _as_tuples(self)
@@ -91,43 +92,36 @@ class DriverConfig:
     [speed_factor_min, speed_factor_max], and sigma and tau uniformly from their ranges.
     Background cars pick a vType with equal probability; the target car's driver is one more
     draw from the same distribution (unless `[sumo.target]` fixes it).
+
+    Attributes:
+        count: Number of vehicle types in the distribution. Range [1, 1000].
+        car_following_model: SUMO car-following model of every vType.
+        speed_factor_mean: Mean multiplier on the lane speed limit (desired speed = limit ×
+            factor). Range [0.3, 2].
+        speed_factor_std: Standard deviation of the speed factor across drivers. Range [0, 0.5].
+        speed_factor_min: Lower clip of the speed factor. Range [0.1, 2].
+        speed_factor_max: Upper clip of the speed factor. Range [0.1, 3].
+        sigma_min: Lowest driver imperfection (Krauss sigma: random dawdling). Range [0, 1].
+        sigma_max: Highest driver imperfection. Range [0, 1].
+        tau_min_s: Shortest desired time headway, s; must not be below the mission time step.
+            Range (0, 5].
+        tau_max_s: Longest desired time headway, s. Range (0, 5].
+        accel_mps2: Maximum acceleration of every vType, m/s². Range (0, 10].
+        decel_mps2: Comfortable deceleration of every vType, m/s². Range (0, 10].
     """
 
     count: int = 10
-    """Number of vehicle types in the distribution.  Range [1, 1000]."""
-
     car_following_model: Literal["Krauss", "IDM", "EIDM"] = "Krauss"
-    """SUMO car-following model of every vType."""
-
     speed_factor_mean: float = 1.0
-    """Mean multiplier on the lane speed limit (desired speed = limit × factor).  [0.3, 2]."""
-
     speed_factor_std: float = 0.1
-    """Standard deviation of the speed factor across drivers.  Range [0, 0.5]."""
-
     speed_factor_min: float = 0.75
-    """Lower clip of the speed factor.  Range [0.1, 2]."""
-
     speed_factor_max: float = 1.25
-    """Upper clip of the speed factor.  Range [0.1, 3]."""
-
     sigma_min: float = 0.2
-    """Lowest driver imperfection (Krauss sigma: random dawdling).  Range [0, 1]."""
-
     sigma_max: float = 0.6
-    """Highest driver imperfection.  Range [0, 1]."""
-
     tau_min_s: float = 1.0
-    """Shortest desired time headway, s; must not be below the mission time step.  (0, 5]."""
-
     tau_max_s: float = 1.6
-    """Longest desired time headway, s.  Range (0, 5]."""
-
     accel_mps2: float = 2.6
-    """Maximum acceleration of every vType, m/s².  Range (0, 10]."""
-
     decel_mps2: float = 4.5
-    """Comfortable deceleration of every vType, m/s².  Range (0, 10]."""
 
     def __post_init__(self) -> None:
         t = "sumo.drivers"
@@ -167,47 +161,43 @@ class TargetConfig:
     (`origin_lonlat`, snapped to the nearest car edge); give both ends or neither.  With neither,
     the route is drawn by seed among the routes of length [min_route_length_m,
     max_route_length_m].  SUMO's router (duarouter) connects the ends through `via_edges`.
+
+    Attributes:
+        origin_edge: Edge id where the car starts (it departs at the start of the edge).
+        destination_edge: Edge id where the car arrives (at the end of the edge).
+        via_edges: Edge ids the route must pass, in order.
+        origin_lonlat: Start as (longitude, latitude) in degrees, instead of `origin_edge`.
+        destination_lonlat: Destination as (longitude, latitude) in degrees, instead of
+            `destination_edge`.
+        min_route_length_m: Shortest acceptable route when the route is drawn by seed, m. Range [50,
+            100000].
+        max_route_length_m: Longest acceptable route when the route is drawn by seed, m. Range [50,
+            100000].
+        speed_factor: Fix the target driver's speed factor instead of drawing it. Range [0.1, 3].
+        sigma: Fix the target driver's imperfection instead of drawing it. Range [0, 1].
+        tau_s: Fix the target driver's time headway (s) instead of drawing it. Range (0, 5].
+        depart_speed_mps: Speed at insertion, m/s (0: the car starts from rest, as a ride-share
+            pickup does).
+        max_depart_wait_s: How long the car may wait for space on its first edge before the world
+            gives up, s.
+        depart_jitter_s: The car departs at warmup_s + a seeded uniform offset in [0,
+            depart_jitter_s), on the step grid, s: missions then meet the traffic lights at every
+            phase, as real cars do.
     """
 
     origin_edge: str | None = None
-    """Edge id where the car starts (it departs at the start of the edge)."""
-
     destination_edge: str | None = None
-    """Edge id where the car arrives (at the end of the edge)."""
-
     via_edges: tuple[str, ...] = ()
-    """Edge ids the route must pass, in order."""
-
     origin_lonlat: tuple[float, float] | None = None
-    """Start as (longitude, latitude) in degrees, instead of `origin_edge`."""
-
     destination_lonlat: tuple[float, float] | None = None
-    """Destination as (longitude, latitude) in degrees, instead of `destination_edge`."""
-
     min_route_length_m: float = 1500.0
-    """Shortest acceptable route when the route is drawn by seed, m.  Range [50, 100000]."""
-
     max_route_length_m: float = 3000.0
-    """Longest acceptable route when the route is drawn by seed, m.  Range [50, 100000]."""
-
     speed_factor: float | None = None
-    """Fix the target driver's speed factor instead of drawing it.  Range [0.1, 3]."""
-
     sigma: float | None = None
-    """Fix the target driver's imperfection instead of drawing it.  Range [0, 1]."""
-
     tau_s: float | None = None
-    """Fix the target driver's time headway (s) instead of drawing it.  Range (0, 5]."""
-
     depart_speed_mps: float = 0.0
-    """Speed at insertion, m/s (0: the car starts from rest, as a ride-share pickup does)."""
-
     max_depart_wait_s: float = 120.0
-    """How long the car may wait for space on its first edge before the world gives up, s."""
-
     depart_jitter_s: float = 0.0
-    """The car departs at warmup_s + a seeded uniform offset in [0, depart_jitter_s), on the
-    step grid, s: missions then meet the traffic lights at every phase, as real cars do."""
 
     def __post_init__(self) -> None:
         _as_tuples(self)
@@ -262,28 +252,27 @@ class TargetConfig:
 
 @dataclass(frozen=True)
 class SumoWorldConfig:
-    """The `[sumo]` table: which network, how much traffic, which car."""
+    """The `[sumo]` table: which network, how much traffic, which car.
+
+    Attributes:
+        network: A name in the network registry (`rdv-sumo networks` lists them) or a path to a
+            .net.xml(.gz) file (a relative path starts at the working directory).
+        warmup_s: Simulated time of background traffic before the target car departs, s. [0, 86400].
+        time_to_teleport_s: SUMO teleports a car stuck this long (jam, deadlock), s; ≤ 0 disables
+            teleporting.
+        gui_delay_ms: Pause between steps in sumo-gui, ms (GUI runs only). Range [0, 10000].
+        demand: `[sumo.demand]`: background traffic.
+        drivers: `[sumo.drivers]`: the vType distribution.
+        target: `[sumo.target]`: the target car's route and driver.
+    """
 
     network: str = "berlin_adlershof"
-    """A registry name (see rdv_sumo.networks.list_networks) or a path to a .net.xml(.gz)."""
-
     warmup_s: float = 300.0
-    """Simulated time of background traffic before the target car departs, s.  [0, 86400]."""
-
     time_to_teleport_s: float = 300.0
-    """SUMO teleports a car stuck this long (jam, deadlock), s; ≤ 0 disables teleporting."""
-
     gui_delay_ms: float = 0.0
-    """Pause between steps in sumo-gui, ms (GUI runs only).  Range [0, 10000]."""
-
     demand: DemandConfig = field(default_factory=DemandConfig)
-    """`[sumo.demand]`: background traffic."""
-
     drivers: DriverConfig = field(default_factory=DriverConfig)
-    """`[sumo.drivers]`: the vType distribution."""
-
     target: TargetConfig = field(default_factory=TargetConfig)
-    """`[sumo.target]`: the target car's route and driver."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.network, str) and self.network):
