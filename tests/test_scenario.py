@@ -393,14 +393,16 @@ def test_profiles_of_shipped_scenarios_go_to_the_user_cache(tmp_path, monkeypatc
 # ----------------------------------------------------------------------------------------------
 
 
-def test_paper_high_risk_is_the_spelled_out_file_it_replaces():
-    """paper_high_risk.toml names paper_low_risk as its base and gives the three values that
-    differ; it loads to exactly the scenario its spelled-out predecessor (kept as test data)
-    gave."""
-    assert "base" in read_toml(HIGH) and len(HIGH.read_text().splitlines()) < 15
-    spelled_out = load_scenario(ROOT / "tests" / "data" / "paper_high_risk_spelled_out.toml")
-    assert load_scenario(HIGH) == dataclasses.replace(spelled_out, source=str(HIGH))
-    assert read_scenario(HIGH) == read_toml(ROOT / "tests/data/paper_high_risk_spelled_out.toml")
+@pytest.mark.parametrize("name", ["paper_high_risk", "berlin_adlershof_history"])
+def test_a_shipped_scenario_with_a_base_is_the_spelled_out_file_it_replaces(name):
+    """paper_high_risk.toml names paper_low_risk as its base and gives the values that differ
+    (berlin_adlershof_history likewise); each loads to exactly the scenario its spelled-out
+    predecessor (kept as test data) gave."""
+    path = ROOT / "scenarios" / f"{name}.toml"
+    spelled_out = ROOT / "tests" / "data" / f"{name}_spelled_out.toml"
+    assert "base" in read_toml(path) and len(path.read_text().splitlines()) < 20
+    assert load_scenario(path) == dataclasses.replace(load_scenario(spelled_out), source=str(path))
+    assert read_scenario(path) == read_toml(spelled_out)
 
 
 def test_base_chain_and_relative_path(tmp_path):
