@@ -23,7 +23,7 @@ TARGET_S_PER_60S = 20.0
 
 
 def write_frame(run, out: Path) -> None:
-    """One frame (three steps before the decision) at 960×540 in 256 colours, for the README."""
+    """One frame (three steps before the decision) at 960×540 in 256 colours, for docs/missions.md."""
     from PIL import Image
 
     from rdv_sumo.viz.animate import HEIGHT_PX, WIDTH_PX, _Frames

@@ -82,3 +82,19 @@ def test_a_field_without_a_doc_is_an_error():
         speed_mps: float = 1.0
 
     assert field_docs(Documented) == {"speed_mps": "How fast, over two lines."}
+
+
+def test_readme_opens_with_the_two_commands_and_stays_short():
+    """A newcomer's two commands come first, CI runs the very test command the README gives,
+    and the guide stays a guide (the details live in docs/)."""
+    lines = (ROOT / "README.md").read_text(encoding="utf-8").splitlines()
+    assert lines[:6] == [
+        "# rdv-sumo",
+        "",
+        "```bash",
+        'python3 -m venv .venv && .venv/bin/pip install -e ".[test]" && .venv/bin/rdv-sumo run',
+        ".venv/bin/python -m pytest -q",
+        "```",
+    ]
+    assert lines[4] in (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= 250
