@@ -94,6 +94,15 @@ def test_the_wheel_ships_scenarios_and_the_registry(installed):
     assert Path(package).resolve().is_relative_to(target.resolve())
     assert Path(networks).resolve().is_relative_to(target.resolve())
     assert "berlin_adlershof" in names and "paper_low_risk" in names
+    # a shipped scenario's base is found among the wheel's own shipped scenarios
+    code = (
+        "import rdv_sumo.shipped as s; from rdv_sumo.mission.scenario import load_scenario; "
+        "sc = load_scenario(s.shipped_scenarios()['paper_high_risk']); "
+        "print(sc.world_config.driver_speed_factor, sc.planner.horizon_s)"
+    )
+    out = _run([str(target / "bin" / "python"), "-c", code], empty, env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1.3", "200.0"]
 
 
 @pytest.mark.sumo
