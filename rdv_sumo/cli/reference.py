@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rdv_sumo.fleet.config import FleetConfig
-from rdv_sumo.mission.scenario import _LONLAT_KEYS, _SECTIONS, ScenarioHead, _type_name
+from rdv_sumo.mission.scenario import LONLAT_KEYS, SECTIONS, ScenarioHead, type_name
 from rdv_sumo.worlds.registry import WORLDS
 
 COMMAND = "python -m rdv_sumo.cli.reference > docs/scenario.md"
@@ -95,7 +95,7 @@ def _nested(table: Table) -> Iterator[Table]:
 def scenario_tables() -> list[Table]:
     """Every table of a scenario file, in the order the reference lists them."""
     tables = [Table("(top level)", ScenarioHead, strict=True)]
-    tables += [Table(f"[{name}]", cls, strict=True) for name, cls in _SECTIONS.items()]
+    tables += [Table(f"[{name}]", cls, strict=True) for name, cls in SECTIONS.items()]
     for world, entry in WORLDS.items():
         note = f'With `world = "{world}"` only.'
         top = Table(f"[{world}]", entry.config_class(), entry.strict, note)
@@ -134,7 +134,7 @@ def _kind(tp: Any) -> str:
         return "a table (below)"
     if typing.get_origin(tp) is tuple and dataclasses.is_dataclass(typing.get_args(tp)[0]):
         return "an array of tables (below)"
-    return _type_name(tp)
+    return type_name(tp)
 
 
 def _rows(table: Table) -> Iterator[tuple[str, str, str, str]]:
@@ -156,8 +156,8 @@ def _rows(table: Table) -> Iterator[tuple[str, str, str, str]]:
         elif table.strict:
             default = f"optional, {default}"
         yield f"`{f.name}`", _kind(tp), default, docs[f.name]
-        if table.cls is _SECTIONS["uas"] and f.name in _LONLAT_KEYS.values():
-            alias = next(k for k, v in _LONLAT_KEYS.items() if v == f.name)
+        if table.cls is SECTIONS["uas"] and f.name in LONLAT_KEYS.values():
+            alias = next(k for k, v in LONLAT_KEYS.items() if v == f.name)
             yield (
                 f"`{alias}`",
                 "a list of 2 (a number, a number)",

@@ -110,7 +110,7 @@ class Scenario:
 
 
 _TOP_KEYS = {f.name for f in dataclasses.fields(ScenarioHead)} - {"base"}  # resolved by now
-_SECTIONS: dict[str, type] = {
+SECTIONS: dict[str, type] = {
     "uas": UASConfig,
     "planner": PlannerConfig,
     "risk": RiskConfig,
@@ -119,7 +119,7 @@ _SECTIONS: dict[str, type] = {
     "regression": RegressionConfig,
     "history": HistoryConfig,
 }
-_LONLAT_KEYS = {"start_lonlat": "start_m", "landing_lonlat": "landing_m", "abort_lonlat": "abort_m"}
+LONLAT_KEYS = {"start_lonlat": "start_m", "landing_lonlat": "landing_m", "abort_lonlat": "abort_m"}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -127,17 +127,18 @@ _LONLAT_KEYS = {"start_lonlat": "start_m", "landing_lonlat": "landing_m", "abort
 # ----------------------------------------------------------------------------------------------
 
 
-def _type_name(tp: Any) -> str:
+def type_name(tp: Any) -> str:
+    """A type hint as the error messages and docs/scenario.md name it ("a number", "'a' | 'b'")."""
     origin = typing.get_origin(tp)
     if origin is Literal:
         return " | ".join(repr(a) for a in typing.get_args(tp))
     if origin is tuple:
         args = typing.get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
-            return f"a list of {_type_name(args[0])}"
-        return f"a list of {len(args)} ({', '.join(_type_name(a) for a in args)})"
+            return f"a list of {type_name(args[0])}"
+        return f"a list of {len(args)} ({', '.join(type_name(a) for a in args)})"
     if origin in (typing.Union, types.UnionType):
-        return " or ".join(_type_name(a) for a in typing.get_args(tp) if a is not type(None))
+        return " or ".join(type_name(a) for a in typing.get_args(tp) if a is not type(None))
     if dataclasses.is_dataclass(tp):
         return "a table"
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(
@@ -148,7 +149,7 @@ def _type_name(tp: Any) -> str:
 def _convert(value: Any, tp: Any, key: str, where: str) -> Any:
     """Check `value` against the type hint `tp`, returning it in the dataclass's form."""
     origin = typing.get_origin(tp)
-    bad = ScenarioError(f"{where}: '{key}' must be {_type_name(tp)}, got {value!r}")
+    bad = ScenarioError(f"{where}: '{key}' must be {type_name(tp)}, got {value!r}")
     if origin in (typing.Union, types.UnionType):
         for arg in typing.get_args(tp):
             if arg is type(None):
@@ -218,8 +219,7 @@ def from_table(cls: type, table: dict[str, Any], where: str, strict: bool = True
         if name not in table:
             if not has_default or (strict and name not in optional):
                 raise ScenarioError(
-                    f"{where}: missing key '{name}' ({_type_name(hints[name])}); "
-                    f"add it to the table"
+                    f"{where}: missing key '{name}' ({type_name(hints[name])}); add it to the table"
                 )
             continue
         kwargs[name] = _convert(table[name], hints[name], name, where)
@@ -386,7 +386,7 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         )
     entry = WORLDS[world]
     world_section = world
-    allowed = _TOP_KEYS | set(_SECTIONS) | {world_section}
+    allowed = _TOP_KEYS | set(SECTIONS) | {world_section}
     unknown = sorted(set(data) - allowed)
     if "fleet" in unknown:
         raise ScenarioError(
@@ -399,25 +399,25 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         )
     for key, tp in (("name", str), ("seed", int)):
         if key not in data:
-            raise ScenarioError(f"{where}: missing key '{key}' ({_type_name(tp)})")
+            raise ScenarioError(f"{where}: missing key '{key}' ({type_name(tp)})")
         _convert(data[key], tp, key, where)
     if not 0 <= data["seed"] < MAX_SEED:
         raise ScenarioError(f"{where}: 'seed' must lie in [0, {MAX_SEED}), got {data['seed']}")
     configs: dict[str, Any] = {}
-    for section, cls in _SECTIONS.items():
+    for section, cls in SECTIONS.items():
         table = data.get(section)
         if not isinstance(table, dict):
             raise ScenarioError(
                 f"{where}: missing table [{section}]; every scenario spells out "
-                f"[{'], ['.join(_SECTIONS)}]"
+                f"[{'], ['.join(SECTIONS)}]"
             )
         table = dict(table)
         if section == "uas":
-            lonlat = {k: table.pop(k) for k in list(table) if k in _LONLAT_KEYS}
+            lonlat = {k: table.pop(k) for k in list(table) if k in LONLAT_KEYS}
             for k in lonlat:  # placeholder x/y until the world converts lon/lat
-                table.setdefault(_LONLAT_KEYS[k], [0.0, 0.0])
+                table.setdefault(LONLAT_KEYS[k], [0.0, 0.0])
             uas_lonlat = tuple(
-                (_LONLAT_KEYS[k], _convert(v, tuple[float, float], k, f"{where} [uas]"))
+                (LONLAT_KEYS[k], _convert(v, tuple[float, float], k, f"{where} [uas]"))
                 for k, v in sorted(lonlat.items())
             )
         configs[section] = from_table(cls, table, f"{where} [{section}]")
