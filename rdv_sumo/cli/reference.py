@@ -121,6 +121,8 @@ def _toml(value: Any) -> str:
         return f'"{value}"'
     if isinstance(value, (tuple, list)):
         return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, float):  # numpy's floats too, whose repr names their type
+        return repr(float(value))
     return repr(value)
 
 

@@ -109,7 +109,8 @@ class Scenario:
     uas_lonlat: tuple[tuple[str, tuple[float, float]], ...] = ()
 
 
-_TOP_KEYS = {f.name for f in dataclasses.fields(ScenarioHead)} - {"base"}  # resolved by now
+# `base` never reaches parse_scenario: read_scenario has resolved it
+_TOP_KEYS = {f.name for f in dataclasses.fields(ScenarioHead)} - {"base"}
 SECTIONS: dict[str, type] = {
     "uas": UASConfig,
     "planner": PlannerConfig,
