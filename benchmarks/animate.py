@@ -5,7 +5,7 @@ reading the run folder, drawing the static background (network, route, panel) on
 drawing + encoding every frame to H.264 MP4 (ffmpeg with one thread); optionally the same as a
 GIF.  The target is a 60 s mission animated in at most 20 s.  The last line printed is one JSON
 object with the figures.  `--frame FILE` also writes one frame (three steps before the
-decision, 960×540, 256 colours) as a small PNG: benchmarks/animate_frame.png is made so.
+decision, 960×540, 256 colours) as a small PNG: docs/img/animate-frame.png is made so.
 
     python benchmarks/animate.py [--seed 0] [--fps 10] [--gif] [--frame FILE.png]
 """

@@ -201,9 +201,10 @@ speed_noise_std_mps = 6.0
 
 The file is read over its base: tables merge key by key and the file's own values win;
 numbers, strings and arrays (arrays of tables too, such as `[[fleet.depots]]`) are replaced
-whole. A base may have a base of its own. A name without `/` and `.toml` is a shipped scenario;
-anything else is a path, relative to the folder of the file that names it. A chain that comes
-back to a file it has read is refused, and the error lists the chain. Paths inside a scenario
+whole. A base may have a base of its own. A value that ends in `.toml` or holds a `/` is a path,
+relative to the folder of the file that names it; anything else is the name of a shipped
+scenario. A chain that comes back to a file it has read is refused, and the error lists the
+chain. Paths inside a scenario
 (`[history] file`) are read relative to the file that is loaded, not the base that wrote them.
 """
 
