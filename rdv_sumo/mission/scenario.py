@@ -35,8 +35,19 @@ class ScenarioError(UserError):
 
 @dataclass(frozen=True)
 class HistoryConfig:
-    """Where θ̇_h(t) comes from: `linear_decay` (the paper's v₀(1 − t/T)), `speed_limits`
-    (the SUMO route's limits), or `file` (a Parquet profile made by `rdv-sumo history`)."""
+    """Where the historical speed profile θ̇_h(t) comes from.
+
+    Attributes:
+        kind: `linear_decay`: the paper's θ̇_h(t) = v₀(1 − t/T); `speed_limits`: the SUMO
+            route's speed limits; `file`: a Parquet profile made by `rdv-sumo history`.
+        initial_speed_mps: v₀ of `linear_decay`.  Must be > 0.
+        decay_time_s: T of `linear_decay`.  Must be > 0.
+        file: The profile of `kind = "file"`.  A relative path is taken from the scenario's
+            folder; for a shipped scenario, from the user cache
+            (`$RDV_SUMO_CACHE/profiles` or `~/.cache/rdv-sumo/profiles`).
+        make_if_missing: Make a missing profile on the spot (`rdv-sumo history`, some
+            minutes of SUMO runs) instead of stopping with an error.
+    """
 
     kind: Literal["linear_decay", "speed_limits", "file"] = "linear_decay"
     initial_speed_mps: float = 10.0
@@ -51,6 +62,32 @@ class HistoryConfig:
             raise ValueError("initial_speed_mps and decay_time_s must be positive")
         if self.kind == "file" and not self.file:
             raise ValueError("kind = 'file' needs file = 'path/to/profile.parquet'")
+
+
+@dataclass(frozen=True)
+class ScenarioHead:
+    """The keys at the top of a scenario file, above its tables.
+
+    `parse_scenario` checks them; `base` is resolved before, by `read_scenario`.
+
+    Attributes:
+        base: Start from this scenario and change only what this file gives: the name of a
+            shipped scenario, or a path to a .toml file relative to this file's folder.
+        name: The scenario's name: it names the output folder (`runs/NAME-seedN/`) and
+            appears in the summaries.
+        description: One line for `rdv-sumo scenarios`.
+        world: Where the car drives: `synthetic` (the paper's straight road, table
+            `[synthetic]`) or `sumo` (a SUMO network with traffic, table `[sumo]`).
+        seed: Seeds the world, the measurement noise and SUMO.  In [0, 2³¹).
+    """
+
+    name: str
+    world: str
+    seed: int
+    description: str = ""
+    base: str = ""
+
+    __optional__ = ("description", "base")
 
 
 @dataclass(frozen=True)
@@ -72,8 +109,9 @@ class Scenario:
     uas_lonlat: tuple[tuple[str, tuple[float, float]], ...] = ()
 
 
-_TOP_KEYS = {"name", "description", "world", "seed"}
-_SECTIONS: dict[str, type] = {
+# `base` never reaches parse_scenario: read_scenario has resolved it
+_TOP_KEYS = {f.name for f in dataclasses.fields(ScenarioHead)} - {"base"}
+SECTIONS: dict[str, type] = {
     "uas": UASConfig,
     "planner": PlannerConfig,
     "risk": RiskConfig,
@@ -82,7 +120,7 @@ _SECTIONS: dict[str, type] = {
     "regression": RegressionConfig,
     "history": HistoryConfig,
 }
-_LONLAT_KEYS = {"start_lonlat": "start_m", "landing_lonlat": "landing_m", "abort_lonlat": "abort_m"}
+LONLAT_KEYS = {"start_lonlat": "start_m", "landing_lonlat": "landing_m", "abort_lonlat": "abort_m"}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -90,17 +128,18 @@ _LONLAT_KEYS = {"start_lonlat": "start_m", "landing_lonlat": "landing_m", "abort
 # ----------------------------------------------------------------------------------------------
 
 
-def _type_name(tp: Any) -> str:
+def type_name(tp: Any) -> str:
+    """A type hint as the error messages and docs/scenario.md name it ("a number", "'a' | 'b'")."""
     origin = typing.get_origin(tp)
     if origin is Literal:
         return " | ".join(repr(a) for a in typing.get_args(tp))
     if origin is tuple:
         args = typing.get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
-            return f"a list of {_type_name(args[0])}"
-        return f"a list of {len(args)} ({', '.join(_type_name(a) for a in args)})"
+            return f"a list of {type_name(args[0])}"
+        return f"a list of {len(args)} ({', '.join(type_name(a) for a in args)})"
     if origin in (typing.Union, types.UnionType):
-        return " or ".join(_type_name(a) for a in typing.get_args(tp) if a is not type(None))
+        return " or ".join(type_name(a) for a in typing.get_args(tp) if a is not type(None))
     if dataclasses.is_dataclass(tp):
         return "a table"
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(
@@ -111,7 +150,7 @@ def _type_name(tp: Any) -> str:
 def _convert(value: Any, tp: Any, key: str, where: str) -> Any:
     """Check `value` against the type hint `tp`, returning it in the dataclass's form."""
     origin = typing.get_origin(tp)
-    bad = ScenarioError(f"{where}: '{key}' must be {_type_name(tp)}, got {value!r}")
+    bad = ScenarioError(f"{where}: '{key}' must be {type_name(tp)}, got {value!r}")
     if origin in (typing.Union, types.UnionType):
         for arg in typing.get_args(tp):
             if arg is type(None):
@@ -181,8 +220,7 @@ def from_table(cls: type, table: dict[str, Any], where: str, strict: bool = True
         if name not in table:
             if not has_default or (strict and name not in optional):
                 raise ScenarioError(
-                    f"{where}: missing key '{name}' ({_type_name(hints[name])}); "
-                    f"add it to the table"
+                    f"{where}: missing key '{name}' ({type_name(hints[name])}); add it to the table"
                 )
             continue
         kwargs[name] = _convert(table[name], hints[name], name, where)
@@ -261,17 +299,82 @@ def resolve_scenario_path(name_or_path: str | FsPath | None) -> FsPath:
     )
 
 
+def merge_tables(base: dict[str, Any], child: dict[str, Any]) -> dict[str, Any]:
+    """`base` with `child` written over it: tables merge key by key, the child's values win;
+    anything else (numbers, strings, arrays, arrays of tables) the child replaces whole."""
+    out = copy.deepcopy(base)
+    for key, value in child.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_tables(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _base_path(base: Any, child: FsPath) -> FsPath:
+    """The file that `base = "..."` in `child` names: a path (relative to `child`'s folder)
+    when it ends in .toml or has a folder in it, else the name of a shipped scenario."""
+    if not isinstance(base, str) or not base:
+        raise ScenarioError(
+            f"{child}: 'base' must be the name of a shipped scenario or a path to a .toml "
+            f"file, got {base!r}"
+        )
+    if base.endswith(".toml") or "/" in base or "\\" in base:
+        path = FsPath(base).expanduser()
+        path = path if path.is_absolute() else child.parent / path
+        if not path.is_file():
+            raise ScenarioError(
+                f"{child}: base {base!r} not found: there is no file {path} (a path is "
+                f"taken relative to the folder of the file that names it)"
+            )
+        return path
+    shipped = shipped_scenarios()
+    if base not in shipped:
+        raise ScenarioError(
+            f"{child}: base {base!r} is not a shipped scenario ({', '.join(shipped)}); "
+            f'for a file of your own give its path, e.g. base = "{base}.toml"'
+        )
+    return shipped[base]
+
+
+def read_scenario(path: str | FsPath) -> dict[str, Any]:
+    """A scenario file's tables with its `base` chain resolved: each file is merged over the
+    one its `base = "..."` names (`merge_tables`), so a scenario says only what differs."""
+    path = FsPath(path)
+    seen: list[FsPath] = []  # resolved, to recognise a file reached twice
+    shown: list[str] = []  # as named, for the message
+    layers: list[dict[str, Any]] = []
+    while True:
+        shown.append(str(path))
+        if path.resolve() in seen:
+            raise ScenarioError(
+                f"{shown[0]}: the scenarios' bases form a cycle: {' -> '.join(shown)}; "
+                f"remove one of these 'base' lines"
+            )
+        seen.append(path.resolve())
+        data = read_toml(path)
+        layers.append(data)
+        if "base" not in data:
+            break
+        path = _base_path(data.pop("base"), path)
+    merged: dict[str, Any] = {}
+    for layer in reversed(layers):
+        merged = merge_tables(merged, layer)
+    return merged
+
+
 def scenario_description(path: FsPath) -> str:
     """The `description` line of a scenario file ('' when it has none or cannot be read)."""
     try:
-        return str(read_toml(path).get("description", ""))
+        return str(read_scenario(path).get("description", ""))
     except ScenarioError:
         return ""
 
 
 def load_scenario(path: str | FsPath, overrides: dict[str, Any] | None = None) -> Scenario:
-    """Read and validate a scenario file; `overrides` are dotted keys applied first."""
-    data = read_toml(path)
+    """Read and validate a scenario file (its `base` chain resolved); `overrides` are dotted
+    keys applied first."""
+    data = read_scenario(path)
     return parse_scenario(apply_overrides(data, overrides or {}), str(path))
 
 
@@ -284,7 +387,7 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         )
     entry = WORLDS[world]
     world_section = world
-    allowed = _TOP_KEYS | set(_SECTIONS) | {world_section}
+    allowed = _TOP_KEYS | set(SECTIONS) | {world_section}
     unknown = sorted(set(data) - allowed)
     if "fleet" in unknown:
         raise ScenarioError(
@@ -297,25 +400,25 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         )
     for key, tp in (("name", str), ("seed", int)):
         if key not in data:
-            raise ScenarioError(f"{where}: missing key '{key}' ({_type_name(tp)})")
+            raise ScenarioError(f"{where}: missing key '{key}' ({type_name(tp)})")
         _convert(data[key], tp, key, where)
     if not 0 <= data["seed"] < MAX_SEED:
         raise ScenarioError(f"{where}: 'seed' must lie in [0, {MAX_SEED}), got {data['seed']}")
     configs: dict[str, Any] = {}
-    for section, cls in _SECTIONS.items():
+    for section, cls in SECTIONS.items():
         table = data.get(section)
         if not isinstance(table, dict):
             raise ScenarioError(
                 f"{where}: missing table [{section}]; every scenario spells out "
-                f"[{'], ['.join(_SECTIONS)}]"
+                f"[{'], ['.join(SECTIONS)}]"
             )
         table = dict(table)
         if section == "uas":
-            lonlat = {k: table.pop(k) for k in list(table) if k in _LONLAT_KEYS}
+            lonlat = {k: table.pop(k) for k in list(table) if k in LONLAT_KEYS}
             for k in lonlat:  # placeholder x/y until the world converts lon/lat
-                table.setdefault(_LONLAT_KEYS[k], [0.0, 0.0])
+                table.setdefault(LONLAT_KEYS[k], [0.0, 0.0])
             uas_lonlat = tuple(
-                (_LONLAT_KEYS[k], _convert(v, tuple[float, float], k, f"{where} [uas]"))
+                (LONLAT_KEYS[k], _convert(v, tuple[float, float], k, f"{where} [uas]"))
                 for k, v in sorted(lonlat.items())
             )
         configs[section] = from_table(cls, table, f"{where} [{section}]")
