@@ -85,13 +85,19 @@ class MissionConfig:
         warmup_steps: Steps the car is measured before the first plan.  Must be ≥ 0.
         capture_radius_m: The rendezvous happens when UAS and car come this close.
             Must be > 0.
-        max_duration_s: A mission not landed by then is a failure.  Must be > 0.
+        max_duration_s: The mission's time limit.  Every plan, the committed flight and the
+            way home land `time_reserve_s` before it; a drone still airborne at it is a
+            failure.  Must be > 0.
         landing_tolerance_m: Landed when this close to the landing (or abort) point.
             Must be > 0.
         commit_course: The flight after proceeding.  `replan`: re-solve the OCP every step
             with t₁ = 0 and fly to the mean prediction (the paper); `hold`: the waiting
             course, ahead of the bound's fast end, then hover until the car passes
             (`core/hold.py`).
+        time_reserve_s: What the drone keeps in hand of `max_duration_s`, as the battery
+            keeps its reserve: the plan's t_max is the smaller of `[planner] horizon_s` and
+            the time left less this, and a drone that cannot wait longer aborts ("time
+            limit: ...").  Must lie in [0, max_duration_s).
     """
 
     time_step_s: float = 1.0
@@ -100,8 +106,6 @@ class MissionConfig:
     max_duration_s: float = 600.0
     landing_tolerance_m: float = 1.0
     commit_course: Literal["replan", "hold"] = "replan"
-    # What the drone keeps in hand of max_duration_s, as the battery keeps its reserve: every
-    # plan, the committed flight and the way home land at least this long before the limit.
     time_reserve_s: float = 10.0
 
     __optional__ = ("commit_course", "time_reserve_s")
