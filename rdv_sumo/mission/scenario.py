@@ -14,6 +14,7 @@ import math
 import tomllib
 import types
 import typing
+import warnings
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any, Literal
@@ -31,6 +32,11 @@ from rdv_sumo.worlds.registry import WORLDS
 
 class ScenarioError(UserError):
     """A scenario file is wrong; the message names the file, the key and the fix."""
+
+
+class ScenarioWarning(UserWarning):
+    """A scenario file works but overrides something the user may not expect (e.g. a
+    .sumocfg's step length); the message names both values."""
 
 
 @dataclass(frozen=True)
@@ -330,6 +336,12 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     world_table = data.get(world_section)
     if not isinstance(world_table, dict):
         raise ScenarioError(f"{where}: world = '{world}' needs a [{world_section}] table")
+    try:  # the files the table names, relative to the scenario file, read and checked
+        world_table, notes = entry.prepare_table(world_table, FsPath(where).resolve().parent, ts)
+    except UserError as err:
+        raise ScenarioError(f"{where} [{world}]: {err}") from None
+    for note in notes:
+        warnings.warn(f"{where} [{world}]: {note}", ScenarioWarning, stacklevel=2)
     world_cfg = from_table(
         entry.config_class(), world_table, f"{where} [{world}]", strict=entry.strict
     )

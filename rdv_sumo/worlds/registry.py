@@ -23,7 +23,10 @@ class WorldEntry:
 
     strict: every key of the world's table must be spelled out (else the config's defaults
     apply); geo: the world converts lon/lat (`lonlat_to_xy`); route_speed_limits: it has a
-    speed-limit profile for `[history] kind = "speed_limits"`.  `make` builds the world."""
+    speed-limit profile for `[history] kind = "speed_limits"`.  `make` builds the world.
+    `prepare`: a function of `config_module` that readies the world's table of a scenario
+    file before it is validated (`prepare(table, folder=, time_step_s=)` → (table, warnings):
+    paths relative to the file made absolute, files it names read), or "" for none."""
 
     module: str
     world: str
@@ -33,9 +36,19 @@ class WorldEntry:
     strict: bool
     geo: bool
     route_speed_limits: bool
+    prepare: str = ""
 
     def config_class(self) -> type:
         return getattr(importlib.import_module(self.config_module), self.config)
+
+    def prepare_table(
+        self, table: dict[str, Any], folder: Any, time_step_s: float
+    ) -> tuple[dict[str, Any], list[str]]:
+        """The world's table readied by `prepare` (unchanged without one), and its warnings."""
+        if not self.prepare:
+            return table, []
+        prepare = getattr(importlib.import_module(self.config_module), self.prepare)
+        return prepare(table, folder=folder, time_step_s=time_step_s)
 
     def report_class(self) -> type:
         return getattr(importlib.import_module(self.config_module), self.report)
@@ -82,5 +95,6 @@ WORLDS: dict[str, WorldEntry] = {
         strict=False,
         geo=True,
         route_speed_limits=True,
+        prepare="prepare_table",
     ),
 }

@@ -10,8 +10,12 @@ mission's seed and time step, passed to SumoWorld directly.
 from __future__ import annotations
 
 import math
+import pathlib
 from dataclasses import dataclass, field, fields
-from typing import Literal
+from typing import Any, Literal
+
+from rdv_sumo.worlds.base import WorldError
+from rdv_sumo.worlds.sumo.user_demand import read_sumocfg, sumocfg_mismatches
 
 
 def _check_range(
@@ -53,7 +57,7 @@ class DemandConfig:
 
     scale: float = 1.0
     """Multiplier on every period's vehicles_per_hour (one knob for batch sweeps of traffic
-    intensity).  Range [0, 100]."""
+    intensity).  With route files, SUMO's --scale on all the demand instead.  Range [0, 100]."""
 
     fringe_factor: float = 5.0
     """How much more likely a trip starts/ends on an edge at the network's border than inside
@@ -65,6 +69,17 @@ class DemandConfig:
 
     random_depart: bool = True
     """Departures uniformly random within each period (True) or evenly spaced (False)."""
+
+    route_files: tuple[str, ...] = ()
+    """The user's own SUMO route files (vehicles, trips, flows, .rou.xml or .rou.xml.gz), loaded
+    beside the randomTrips periods; in a scenario file relative to it.  Every edge they name
+    must be in the network.  With route files the scenario loader takes `periods` as empty
+    unless the table gives it, and `scale` becomes SUMO's --scale on all the demand."""
+
+    begin_offset_s: float = 0.0
+    """The route files' time at which the simulation starts, s: their vehicles depart
+    begin_offset_s earlier (those before it are left out), so a file of a whole day can start
+    at its rush hour.  Range [0, 1e7]."""
 
     def __post_init__(self) -> None:
         _as_tuples(self)
@@ -81,6 +96,10 @@ class DemandConfig:
         _check_range(t, "scale", self.scale, 0.0, 100.0)
         _check_range(t, "fringe_factor", self.fringe_factor, 1.0, 100.0)
         _check_range(t, "min_trip_distance_m", self.min_trip_distance_m, 0.0, 10000.0)
+        for i, f in enumerate(self.route_files):
+            if not (isinstance(f, str) and f):
+                raise ValueError(f"{t}.route_files[{i}] must be a file path, got {f!r}")
+        _check_range(t, "begin_offset_s", self.begin_offset_s, 0.0, 1e7)
 
 
 @dataclass(frozen=True)
@@ -285,7 +304,18 @@ class SumoWorldConfig:
     target: TargetConfig = field(default_factory=TargetConfig)
     """`[sumo.target]`: the target car's route and driver."""
 
+    config: str | None = None
+    """A SUMO configuration (.sumocfg) whose net-file, route-files and additional-files the
+    scenario uses (paths in it relative to it); the scenario's step, begin and warm-up win.
+    Read by the scenario loader (`prepare_table`), which fills `network`, `route_files` and
+    `additional_files` from it; give `network` only when the .sumocfg names no net-file."""
+
+    additional_files: tuple[str, ...] = ()
+    """SUMO additional files loaded with the network (vTypes, traffic-light programs, stops);
+    in a scenario file relative to it."""
+
     def __post_init__(self) -> None:
+        _as_tuples(self)
         if not (isinstance(self.network, str) and self.network):
             raise ValueError(
                 f"sumo.network must name a network or a .net.xml path, got {self.network!r}"
@@ -294,6 +324,9 @@ class SumoWorldConfig:
         if not math.isfinite(self.time_to_teleport_s):
             raise ValueError("sumo.time_to_teleport_s must be finite (≤ 0 disables teleporting)")
         _check_range("sumo", "gui_delay_ms", self.gui_delay_ms, 0.0, 10000.0)
+        for i, f in enumerate(self.additional_files):
+            if not (isinstance(f, str) and f):
+                raise ValueError(f"sumo.additional_files[{i}] must be a file path, got {f!r}")
         for name, cls in (
             ("demand", DemandConfig),
             ("drivers", DriverConfig),
@@ -304,6 +337,63 @@ class SumoWorldConfig:
                     f"sumo.{name} must be a {cls.__name__}, "
                     f"got {type(getattr(self, name)).__name__}"
                 )
+
+
+def prepare_table(
+    table: dict[str, Any], *, folder: pathlib.Path, time_step_s: float
+) -> tuple[dict[str, Any], list[str]]:
+    """The `[sumo]` table of a scenario file in `folder`, made ready for SumoWorldConfig: its
+    file paths made absolute, its `config` (.sumocfg) read into `network`, `route_files` and
+    `additional_files`, and `periods` empty when the demand is route files and the table gives
+    none.  Returns the table and the warnings (the .sumocfg's times that the scenario's
+    override).  Raises WorldError for a .sumocfg that cannot be used; keys of the wrong type
+    are left for the loader to report."""
+    t = dict(table)
+    demand = t.get("demand", {})
+    demand = dict(demand) if isinstance(demand, dict) else demand
+
+    def absolute(paths: object) -> object:
+        if not (isinstance(paths, list) and all(isinstance(p, str) and p for p in paths)):
+            return paths
+        return [str((folder / pathlib.Path(p).expanduser()).resolve()) for p in paths]
+
+    route_files: object = (
+        absolute(demand.get("route_files", [])) if isinstance(demand, dict) else []
+    )
+    additional: object = absolute(t.get("additional_files", []))
+    warnings: list[str] = []
+    if isinstance(t.get("config"), str) and t["config"]:
+        cfg = read_sumocfg(folder / pathlib.Path(t["config"]).expanduser())
+        t["config"] = str(cfg.path)
+        if cfg.net_file is not None:
+            if "network" in t:
+                raise WorldError(
+                    f"both network = {t['network']!r} and config = {cfg.path.name!r} name the "
+                    f"network ({cfg.path.name} names {cfg.net_file}); remove one of them"
+                )
+            t["network"] = str(cfg.net_file)
+        elif "network" not in t:
+            raise WorldError(
+                f"SUMO configuration {cfg.path} names no net-file; add network = "
+                "'NAME or path' to [sumo]"
+            )
+        if isinstance(route_files, list):
+            route_files = [str(p) for p in cfg.route_files] + route_files
+        if isinstance(additional, list):
+            additional = [str(p) for p in cfg.additional_files] + additional
+        offset = demand.get("begin_offset_s", 0.0) if isinstance(demand, dict) else 0.0
+        warmup = t.get("warmup_s", SumoWorldConfig.warmup_s)
+        if all(isinstance(v, (int, float)) for v in (offset, warmup)):
+            warnings = sumocfg_mismatches(
+                cfg, step_s=time_step_s, begin_s=float(offset), warmup_s=float(warmup)
+            )
+    if isinstance(demand, dict) and route_files:
+        demand["route_files"] = route_files
+        demand.setdefault("periods", [])  # the user's demand alone, unless asked for more
+        t["demand"] = demand
+    if additional:
+        t["additional_files"] = additional
+    return t, warnings
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,13 @@
-"""Background traffic: the driver population (a vType distribution) and random trips.
+"""Background traffic: the driver population (a vType distribution), random trips, and the
+user's own route files.
 
 Drivers are drawn with numpy from the configured ranges and written to an additional file; the
 background demand of each period is made by SUMO's randomTrips.py (run as a subprocess with the
 current interpreter, seeded) and routed and validated by duarouter, which also picks each
 vehicle's driver from the distribution.  Every draw is seeded, so a seed fixes the traffic.
+The user's route files (`DemandConfig.route_files`) are checked against the network before
+SUMO starts and loaded as they are (moved in time by `begin_offset_s`); their vehicles keep
+their own vTypes.
 """
 
 from __future__ import annotations
@@ -11,13 +15,22 @@ from __future__ import annotations
 import pathlib
 import sys
 from dataclasses import dataclass
+from functools import lru_cache
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from rdv_sumo.worlds.base import WorldError
 from rdv_sumo.worlds.sumo import demand_cache
 from rdv_sumo.worlds.sumo.config import DemandConfig, DriverConfig, TargetConfig
 from rdv_sumo.worlds.sumo.install import run_sumo_tool, sumo_home, sumo_version
+from rdv_sumo.worlds.sumo.net import SumoNetwork
+from rdv_sumo.worlds.sumo.user_demand import (
+    RouteRefs,
+    check_route_file,
+    route_refs,
+    shift_route_file,
+)
 
 BACKGROUND_DISTRIBUTION = "rdv_bg"
 TARGET_TYPE = "rdv_target"
@@ -104,8 +117,10 @@ def generate_background(
     """One validated route file per demand period (periods with no vehicles are skipped)."""
     script = sumo_home() / "tools" / "randomTrips.py"
     route_files = []
+    # With the user's route files SUMO scales all the demand (--scale), these trips too.
+    factor = 1.0 if demand.route_files else demand.scale
     for i, (begin, end, rate) in enumerate(demand.periods):
-        rate = rate * demand.scale
+        rate = rate * factor
         if rate * (end - begin) / 3600.0 < 0.5:  # fewer than half a vehicle: nothing to make
             continue
         routes = work_dir / f"background_{i}.rou.xml"
@@ -166,3 +181,52 @@ def generate_background(
         if routes.is_file():
             route_files.append(routes)
     return route_files
+
+
+# --- the user's route files ----------------------------------------------------------------
+
+
+@lru_cache(maxsize=64)
+def _refs(path: str, digest: str) -> RouteRefs:
+    """A route file's references, read once per content (`digest`: the SHA-256 of its bytes,
+    so an edited file is read again, never served stale)."""
+    return route_refs(pathlib.Path(path))
+
+
+def check_user_routes(network: SumoNetwork, demand: DemandConfig) -> None:
+    """Raise WorldError unless every route file exists and matches `network` (see
+    `user_demand.check_route_file`)."""
+    net = network.net
+    for name in demand.route_files:
+        path = pathlib.Path(name)
+        if not path.is_file():
+            raise WorldError(
+                f"route file {path} does not exist; check [sumo.demand] route_files "
+                "(relative paths start at the scenario file)"
+            )
+        try:
+            digest = demand_cache.file_digest(path)
+        except OSError as err:
+            raise WorldError(f"route file {path} cannot be read ({err.strerror})") from None
+        check_route_file(
+            path,
+            _refs(str(path.resolve()), digest),
+            has_edge=net.hasEdge,
+            has_junction=net.hasNode,
+            network_name=network.path.name,
+            random_trips=bool(demand.periods),
+        )
+
+
+def user_route_files(demand: DemandConfig, work_dir: pathlib.Path) -> list[pathlib.Path]:
+    """The route files SUMO loads: the user's own, or with `begin_offset_s` their copies moved
+    in time (written to `work_dir`)."""
+    files = [pathlib.Path(f) for f in demand.route_files]
+    if demand.begin_offset_s <= 0:
+        return files
+    shifted = []
+    for i, src in enumerate(files):
+        dst = work_dir / f"user_{i}_{src.name.removesuffix('.gz')}"
+        shift_route_file(src, dst, demand.begin_offset_s)
+        shifted.append(dst)
+    return shifted

@@ -41,9 +41,11 @@ from rdv_sumo.worlds.sumo.config import (
 from rdv_sumo.worlds.sumo.demand import (
     TARGET_TYPE,
     Driver,
+    check_user_routes,
     draw_drivers,
     draw_target_driver,
     generate_background,
+    user_route_files,
     write_driver_files,
 )
 from rdv_sumo.worlds.sumo.install import (
@@ -120,6 +122,13 @@ class SumoWorld:
         self.gui = gui
         self.network_path = resolve_network(config.network)
         self.network: SumoNetwork = load_network(self.network_path)
+        check_user_routes(self.network, config.demand)  # before any SUMO tool runs
+        for name in config.additional_files:
+            if not pathlib.Path(name).is_file():
+                raise WorldError(
+                    f"additional file {name} does not exist; check [sumo] additional_files "
+                    "(or the additional-files of [sumo] config)"
+                )
         rng = np.random.default_rng([self.seed, _STREAM_DRIVERS])
         self.drivers: tuple[Driver, ...] = draw_drivers(config.drivers, rng)
         self.target_driver: Driver = draw_target_driver(self.drivers, config.target, rng)
@@ -329,7 +338,9 @@ class SumoWorld:
         routes = generate_background(
             self.network_path, self.config.demand, population, self._work_dir, self.seed
         )
-        self._files = (routes, [population, target])
+        routes += user_route_files(self.config.demand, self._work_dir)
+        user_additional = [pathlib.Path(f) for f in self.config.additional_files]
+        self._files = (routes, [*user_additional, population, target])
         return self._files
 
     def _sumo_args(
@@ -367,6 +378,9 @@ class SumoWorld:
         ]
         if route_files:
             args += ["--route-files", ",".join(map(str, route_files))]
+        demand = self.config.demand
+        if demand.route_files and demand.scale != 1.0:  # the cars TraCI adds are not scaled
+            args += ["--scale", f"{demand.scale:g}"]
         if self.gui:
             args += [
                 "--start",
