@@ -1,5 +1,5 @@
-"""The `rdv-sumo` command line: run | fleet | scenarios | networks | history | batch | report |
-calibrate | animate | export."""
+"""The `rdv-sumo` command line: run | fleet | new | scenarios | networks | history | batch |
+report | calibrate | animate | export."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from rdv_sumo.cli import batch, calibrate, fleet, history, report, viz
+from rdv_sumo.cli import batch, calibrate, fleet, history, new, report, viz
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.build import run_scenario
 from rdv_sumo.mission.scenario import (
@@ -138,6 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     for module in (history, batch, report, calibrate, viz):
         module.add_cli(sub)
     fleet.add_cli(sub, seed_arg)
+    new.add_cli(sub, seed_arg)
     for name in ("run", "history", "batch", "fleet"):  # the commands that generate SUMO demand
         sub.choices[name].add_argument(
             "--no-cache",
