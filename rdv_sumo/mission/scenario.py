@@ -281,6 +281,15 @@ def load_scenario(path: str | FsPath, overrides: dict[str, Any] | None = None) -
     return parse_scenario(apply_overrides(data, overrides or {}), str(path))
 
 
+def _line_of(source: str, text: str) -> int:
+    """The number of the first line of the file `source` that starts with `text` (0: none)."""
+    try:
+        lines = FsPath(source).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return 0
+    return next((i for i, line in enumerate(lines, 1) if line.strip().startswith(text)), 0)
+
+
 def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     where = str(source)
     world = data.get("world")
@@ -340,8 +349,9 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         world_table, notes = entry.prepare_table(world_table, FsPath(where).resolve().parent, ts)
     except UserError as err:
         raise ScenarioError(f"{where} [{world}]: {err}") from None
-    for note in notes:
-        warnings.warn(f"{where} [{world}]: {note}", ScenarioWarning, stacklevel=2)
+    for note in notes:  # reported at the file's [world] line, where the user looks
+        line = _line_of(where, f"[{world}]")
+        warnings.warn_explicit(f"[{world}]: {note}", ScenarioWarning, where, line)
     world_cfg = from_table(
         entry.config_class(), world_table, f"{where} [{world}]", strict=entry.strict
     )

@@ -13,6 +13,7 @@ their own vTypes.
 from __future__ import annotations
 
 import pathlib
+import shutil
 import sys
 from dataclasses import dataclass
 from functools import lru_cache
@@ -230,3 +231,20 @@ def user_route_files(demand: DemandConfig, work_dir: pathlib.Path) -> list[pathl
         shift_route_file(src, dst, demand.begin_offset_s)
         shifted.append(dst)
     return shifted
+
+
+def user_additional_files(names: tuple[str, ...], work_dir: pathlib.Path) -> list[pathlib.Path]:
+    """The user's additional files as SUMO loads them: linked into `work_dir` (copied where
+    links are not allowed), because SUMO writes the outputs they name (detectors, edgeData)
+    relative to the file: into the run's own folder then, not beside the user's file, where
+    parallel runs would overwrite each other."""
+    out = []
+    for i, name in enumerate(names):
+        src = pathlib.Path(name)
+        dst = work_dir / f"user_{i}_{src.name}"
+        try:
+            dst.symlink_to(src.resolve())
+        except OSError:
+            shutil.copyfile(src, dst)
+        out.append(dst)
+    return out

@@ -360,8 +360,8 @@ def route_note(route: RouteChoice, drawn: bool, seed: int) -> str:
 
 
 def relative_to(path: pathlib.Path, folder: pathlib.Path) -> str:
-    """`path` as a scenario in `folder` names it: relative when it is near (at most two folders
-    up), else absolute; POSIX slashes either way."""
+    """`path` as a scenario in `folder` names it: relative when it lies in `folder` or beside
+    it (at most one folder up), else absolute; POSIX slashes either way."""
     path, folder = path.resolve(), folder.resolve()
     rel = pathlib.Path(os.path.relpath(path, folder))
-    return path.as_posix() if rel.parts[:3] == ("..", "..", "..") else rel.as_posix()
+    return path.as_posix() if rel.parts[:2] == ("..", "..") else rel.as_posix()

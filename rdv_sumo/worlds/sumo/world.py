@@ -45,6 +45,7 @@ from rdv_sumo.worlds.sumo.demand import (
     draw_drivers,
     draw_target_driver,
     generate_background,
+    user_additional_files,
     user_route_files,
     write_driver_files,
 )
@@ -339,7 +340,7 @@ class SumoWorld:
             self.network_path, self.config.demand, population, self._work_dir, self.seed
         )
         routes += user_route_files(self.config.demand, self._work_dir)
-        user_additional = [pathlib.Path(f) for f in self.config.additional_files]
+        user_additional = user_additional_files(self.config.additional_files, self._work_dir)
         self._files = (routes, [*user_additional, population, target])
         return self._files
 
