@@ -526,3 +526,18 @@ def test_new_then_run_on_a_netgenerate_network_with_route_file_demand(sumo_files
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] in ("rendezvous", "abort"), summary["reason"]
     assert summary["route_origin_edge"] == cfg.target.origin_edge
+
+
+@pytest.mark.sumo
+def test_history_probes_drive_among_the_route_file_demand(sumo_files):
+    from rdv_sumo.history.probes import ProbeRun, ProbeSetup, run_probes
+    from rdv_sumo.worlds.sumo.config import DemandConfig, SumoWorldConfig
+
+    cfg = SumoWorldConfig(
+        network=str(sumo_files["net"]),
+        warmup_s=120.0,
+        demand=DemandConfig(periods=(), route_files=(str(sumo_files["routes"]),)),
+    )
+    route = ("A0B0", "B0C0", "C0D0")
+    traces = run_probes(ProbeSetup(cfg, route, 1.0, 120.0), ProbeRun(0, 5, 0, (120.0, 130.0)))
+    assert set(traces["probe"]) == {0, 1} and traces["theta_m"].max() > 400.0
