@@ -50,9 +50,10 @@ def add_cli(sub: argparse._SubParsersAction, seed_arg: Callable[[str], int]) -> 
         "FILE.toml` flies it.",
     )
     p.add_argument("file", help="the scenario file to write (FILE.toml)")
-    p.add_argument("--network", help="network NAME or path to a .net.xml(.gz)")
+    p.add_argument("--network", metavar="NET|NAME", help="network NAME or path to a .net.xml(.gz)")
     p.add_argument(
         "--sumocfg",
+        metavar="FILE",
         help="a SUMO configuration (.sumocfg): its network, route and additional files "
         "become the scenario's (then --network is not needed)",
     )

@@ -281,6 +281,9 @@ def load_scenario(path: str | FsPath, overrides: dict[str, Any] | None = None) -
     return parse_scenario(apply_overrides(data, overrides or {}), str(path))
 
 
+_WARNED: dict = {}  # each warning once per process: a batch parses its scenario per mission
+
+
 def _line_of(source: str, text: str) -> int:
     """The number of the first line of the file `source` that starts with `text` (0: none)."""
     try:
@@ -351,7 +354,7 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
         raise ScenarioError(f"{where} [{world}]: {err}") from None
     for note in notes:  # reported at the file's [world] line, where the user looks
         line = _line_of(where, f"[{world}]")
-        warnings.warn_explicit(f"[{world}]: {note}", ScenarioWarning, where, line)
+        warnings.warn_explicit(f"[{world}]: {note}", ScenarioWarning, where, line, registry=_WARNED)
     world_cfg = from_table(
         entry.config_class(), world_table, f"{where} [{world}]", strict=entry.strict
     )

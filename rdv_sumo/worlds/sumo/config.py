@@ -48,7 +48,8 @@ def _as_tuples(obj: object) -> None:
 
 @dataclass(frozen=True)
 class DemandConfig:
-    """Background traffic, generated with SUMO's randomTrips.py and routed with duarouter."""
+    """Background traffic: generated with SUMO's randomTrips.py and routed with duarouter
+    (`periods`), and the user's own route files (`route_files`)."""
 
     periods: tuple[tuple[float, float, float], ...] = ((0.0, 3600.0, 600.0),)
     """Demand intervals as (begin_s, end_s, vehicles_per_hour) in simulation time (s since SUMO
