@@ -541,3 +541,24 @@ def test_history_probes_drive_among_the_route_file_demand(sumo_files):
     route = ("A0B0", "B0C0", "C0D0")
     traces = run_probes(ProbeSetup(cfg, route, 1.0, 120.0), ProbeRun(0, 5, 0, (120.0, 130.0)))
     assert set(traces["probe"]) == {0, 1} and traces["theta_m"].max() > 400.0
+
+
+def test_moved_route_files_are_cached_by_their_bytes(tmp_path, monkeypatch):
+    from rdv_sumo.worlds.sumo.config import DemandConfig
+    from rdv_sumo.worlds.sumo.demand import user_route_files
+
+    monkeypatch.setenv("RDV_SUMO_CACHE", str(tmp_path / "cache"))
+    src = _routes(tmp_path / "r.rou.xml", '<vehicle id="v" depart="150" route="x"/>')
+    demand = DemandConfig(periods=(), route_files=(str(src),), begin_offset_s=100.0)
+
+    def departs() -> list[str]:
+        work = tmp_path / f"work{len(list(tmp_path.glob('work*')))}"
+        work.mkdir()
+        (out,) = user_route_files(demand, work)
+        return [el.get("depart") for el in ET.parse(out).getroot()]
+
+    assert departs() == ["50"]
+    assert departs() == ["50"]  # from the cache
+    assert len(list((tmp_path / "cache" / "demand").iterdir())) == 1
+    _routes(src, '<vehicle id="v" depart="170" route="x"/>')  # edited: not served stale
+    assert departs() == ["70"]

@@ -219,16 +219,27 @@ def check_user_routes(network: SumoNetwork, demand: DemandConfig) -> None:
         )
 
 
+_SHIFT_VERSION = "shift-1"  # the cache's version of shift_route_file's output: bump on change
+
+
 def user_route_files(demand: DemandConfig, work_dir: pathlib.Path) -> list[pathlib.Path]:
     """The route files SUMO loads: the user's own, or with `begin_offset_s` their copies moved
-    in time (written to `work_dir`)."""
+    in time (written to `work_dir`; through the demand cache, keyed on each file's bytes and
+    the offset, since a day of traffic takes a while to rewrite)."""
     files = [pathlib.Path(f) for f in demand.route_files]
     if demand.begin_offset_s <= 0:
         return files
+    offset = demand.begin_offset_s
     shifted = []
     for i, src in enumerate(files):
         dst = work_dir / f"user_{i}_{src.name.removesuffix('.gz')}"
-        shift_route_file(src, dst, demand.begin_offset_s)
+        demand_cache.run_cached(
+            ["shift_route_file", str(src), f"{offset!r}", str(dst)],
+            lambda src=src, dst=dst: shift_route_file(src, dst, offset),
+            inputs=[src],
+            outputs=[dst],
+            version=_SHIFT_VERSION,
+        )
         shifted.append(dst)
     return shifted
 
