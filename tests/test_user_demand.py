@@ -393,17 +393,23 @@ def test_a_route_file_of_another_network_is_refused_naming_the_edge(sumo_files, 
 
 @pytest.mark.sumo
 def test_a_changed_route_file_is_checked_again(sumo_files, tmp_path):
-    from rdv_sumo.worlds.sumo.config import DemandConfig
-    from rdv_sumo.worlds.sumo.demand import check_user_routes
+    from rdv_sumo.worlds.sumo.config import DemandConfig, SumoWorldConfig
+    from rdv_sumo.worlds.sumo.demand import check_user_files
     from rdv_sumo.worlds.sumo.net import load_network
 
     network = load_network(sumo_files["net"])
     path = _routes(tmp_path / "r.rou.xml", '<trip id="t" depart="0" from="A0B0" to="B0C0"/>')
-    demand = DemandConfig(periods=(), route_files=(str(path),))
-    check_user_routes(network, demand)
+    cfg = SumoWorldConfig(
+        network=str(sumo_files["net"]),
+        demand=DemandConfig(periods=(), route_files=(str(path),)),
+    )
+    check_user_files(network, cfg)
     _routes(path, '<trip id="t" depart="0" from="A0B0" to="nowhere"/>')
     with pytest.raises(WorldError, match="edge 'nowhere'"):
-        check_user_routes(network, demand)
+        check_user_files(network, cfg)
+    missing = SumoWorldConfig(network=str(sumo_files["net"]), additional_files=("gone.add.xml",))
+    with pytest.raises(WorldError, match="additional file gone.add.xml does not exist"):
+        check_user_files(network, missing)
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,12 @@ import numpy as np
 
 from rdv_sumo.worlds.base import WorldError
 from rdv_sumo.worlds.sumo import demand_cache
-from rdv_sumo.worlds.sumo.config import DemandConfig, DriverConfig, TargetConfig
+from rdv_sumo.worlds.sumo.config import (
+    DemandConfig,
+    DriverConfig,
+    SumoWorldConfig,
+    TargetConfig,
+)
 from rdv_sumo.worlds.sumo.install import run_sumo_tool, sumo_home, sumo_version
 from rdv_sumo.worlds.sumo.net import SumoNetwork
 from rdv_sumo.worlds.sumo.user_demand import (
@@ -194,10 +199,16 @@ def _refs(path: str, digest: str) -> RouteRefs:
     return route_refs(pathlib.Path(path))
 
 
-def check_user_routes(network: SumoNetwork, demand: DemandConfig) -> None:
-    """Raise WorldError unless every route file exists and matches `network` (see
-    `user_demand.check_route_file`)."""
-    net = network.net
+def check_user_files(network: SumoNetwork, config: SumoWorldConfig) -> None:
+    """Raise WorldError unless every additional file exists and every route file exists and
+    matches `network` (see `user_demand.check_route_file`)."""
+    for name in config.additional_files:
+        if not pathlib.Path(name).is_file():
+            raise WorldError(
+                f"additional file {name} does not exist; check [sumo] additional_files "
+                "(or the additional-files of [sumo] config)"
+            )
+    demand, net = config.demand, network.net
     for name in demand.route_files:
         path = pathlib.Path(name)
         if not path.is_file():

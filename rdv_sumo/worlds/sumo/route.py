@@ -39,7 +39,7 @@ from rdv_sumo.worlds.sumo.install import run_sumo_tool, sumo_binary, sumo_versio
 from rdv_sumo.worlds.sumo.net import CAR_CLASS, SumoNetwork
 
 _CANDIDATE_ROUTES = 80  # OD pairs tried when the route is drawn by seed
-_MIN_ORIGIN_EDGE_M = 20.0  # the car is inserted with its back at the start of the first edge
+MIN_ORIGIN_EDGE_M = 20.0  # the car is inserted with its back at the start of the first edge
 _LANE_INDEX_PREFERENCE_M = 0.01  # tie-break towards the rightmost lane in the lane chain
 
 
@@ -96,7 +96,7 @@ def draw_routes(
 ) -> list[tuple[str, ...]]:
     """Up to `count` routes of length [min, max] between random car edges, drawn by `rng` and
     routed in one duarouter run (at least one, else a WorldError)."""
-    edges = [e for e in network.car_edges() if e.getLength() >= _MIN_ORIGIN_EDGE_M]
+    edges = [e for e in network.car_edges() if e.getLength() >= MIN_ORIGIN_EDGE_M]
     if len(edges) < 2:
         raise WorldError(
             f"network {network.path.name} has fewer than two car edges; "

@@ -22,24 +22,24 @@ from rdv_sumo.core.path import PolylinePath
 from rdv_sumo.worlds.base import WorldError
 from rdv_sumo.worlds.sumo.config import TargetConfig
 from rdv_sumo.worlds.sumo.net import CAR_CLASS, SumoNetwork
-from rdv_sumo.worlds.sumo.route import build_route_geometry, choose_route, route_length_m
+from rdv_sumo.worlds.sumo.route import (
+    MIN_ORIGIN_EDGE_M,
+    build_route_geometry,
+    choose_route,
+    route_length_m,
+)
 
-_MIN_ORIGIN_EDGE_M = 20.0  # the car is inserted with its back at the start of its first edge
 _ROUTE_TRIES = 400  # origin/destination pairs drawn before giving up
 _DUAROUTER_TRIES = 8  # of those, how many are routed the world's way (one duarouter run each)
-_DEPOT_FRACTIONS = (
-    1 / 3,
-    0.3,
-    0.25,
-    0.2,
-    0.15,
-)  # where along the route the depot may sit beside it
+# Where along the route (fractions of its length) the depot may sit beside it, in turn.
+_DEPOT_FRACTIONS = (1 / 3, 0.3, 0.25, 0.2, 0.15)
 _BOUNDS_MARGIN_M = 20.0  # a depot this far inside the network's bounds at least
 
 
 @dataclass(frozen=True)
 class RouteChoice:
-    """The target car's route: its edges (as the world drives them) and length, m."""
+    """The target car's route: its edges (as the world drives them) and their length, m
+    (SUMO's edge lengths; the junctions between them add a little)."""
 
     edges: tuple[str, ...]
     length_m: float
@@ -82,11 +82,11 @@ def draw_route(
     max_length_m: float = 3000.0,
 ) -> RouteChoice:
     """A route of min_length_m–max_length_m between car edges, drawn by `rng`."""
-    edges = [e for e in network.car_edges() if e.getLength() >= _MIN_ORIGIN_EDGE_M]
+    edges = [e for e in network.car_edges() if e.getLength() >= MIN_ORIGIN_EDGE_M]
     if len(edges) < 2:
         raise WorldError(
             f"network {network.path.name} has fewer than two roads for cars of "
-            f"{_MIN_ORIGIN_EDGE_M:g} m or more; give --route FROM_EDGE,TO_EDGE"
+            f"{MIN_ORIGIN_EDGE_M:g} m or more; give --route FROM_EDGE,TO_EDGE"
         )
     routed = 0
     for _ in range(_ROUTE_TRIES):
@@ -122,7 +122,7 @@ def draw_depot(
     bounds and no nearer than min_depot_offset_m to any part of the route (which may fold
     back towards it)."""
     path = build_route_geometry(network, route.edges).path
-    points = _route_points(path)
+    _, points = _route_points(path)
     offset = float(rng.uniform(min_depot_offset_m, max_depot_offset_m))
     sides = (1.0, -1.0) if rng.random() < 0.5 else (-1.0, 1.0)
     distances = (offset, min_depot_offset_m, 0.5 * (min_depot_offset_m + max_depot_offset_m))
@@ -144,10 +144,10 @@ def draw_depot(
     )
 
 
-def _route_points(path: PolylinePath) -> np.ndarray:
-    """Points along the path every 5 m, (n, 2)."""
+def _route_points(path: PolylinePath) -> tuple[np.ndarray, np.ndarray]:
+    """θ (m) every 5 m along the path and the points there, (n, 2)."""
     theta = np.linspace(0.0, path.length_m, max(2, int(path.length_m // 5.0) + 1))
-    return np.asarray(path.position(theta))
+    return theta, np.asarray(path.position(theta))
 
 
 def _inside(network: SumoNetwork, x: float, y: float) -> bool:
@@ -184,8 +184,7 @@ def given_depot(
 def depot_note(network: SumoNetwork, route: RouteChoice, depot_xy_m: tuple[float, float]) -> str:
     """Where the depot lies relative to the route: its distance to the nearest route point."""
     path = build_route_geometry(network, route.edges).path
-    theta = np.linspace(0.0, path.length_m, max(2, int(path.length_m // 5.0) + 1))
-    xy = _route_points(path)
+    theta, xy = _route_points(path)
     d = np.hypot(xy[:, 0] - depot_xy_m[0], xy[:, 1] - depot_xy_m[1])
     k = int(np.argmin(d))
     return (

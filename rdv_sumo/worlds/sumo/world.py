@@ -41,7 +41,7 @@ from rdv_sumo.worlds.sumo.config import (
 from rdv_sumo.worlds.sumo.demand import (
     TARGET_TYPE,
     Driver,
-    check_user_routes,
+    check_user_files,
     draw_drivers,
     draw_target_driver,
     generate_background,
@@ -123,13 +123,7 @@ class SumoWorld:
         self.gui = gui
         self.network_path = resolve_network(config.network)
         self.network: SumoNetwork = load_network(self.network_path)
-        check_user_routes(self.network, config.demand)  # before any SUMO tool runs
-        for name in config.additional_files:
-            if not pathlib.Path(name).is_file():
-                raise WorldError(
-                    f"additional file {name} does not exist; check [sumo] additional_files "
-                    "(or the additional-files of [sumo] config)"
-                )
+        check_user_files(self.network, config)  # before any SUMO tool runs
         rng = np.random.default_rng([self.seed, _STREAM_DRIVERS])
         self.drivers: tuple[Driver, ...] = draw_drivers(config.drivers, rng)
         self.target_driver: Driver = draw_target_driver(self.drivers, config.target, rng)
