@@ -328,7 +328,7 @@ time_to_teleport_s = 300.0  # SUMO removes cars stuck this long (a jam) and puts
 
 [sumo.drivers]
 # The drivers of the randomTrips traffic and of the target car (route files' vehicles keep
-# their own vTypes).
+# their own vTypes; those of type="rdv_bg" drive with these).
 count = 10
 car_following_model = "Krauss"
 speed_factor_mean = 1.0
