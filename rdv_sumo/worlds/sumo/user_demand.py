@@ -185,7 +185,10 @@ def route_refs(path: pathlib.Path) -> RouteRefs:
     root = ""
     try:
         with _open(path) as fh:
-            for _event, el in ET.iterparse(fh, events=("start",)):
+            for event, el in ET.iterparse(fh, events=("start", "end")):
+                if event == "end":  # read: let go of it (a day of traffic is large)
+                    el.clear()
+                    continue
                 tag = el.tag
                 if not root:
                     root = tag
@@ -273,12 +276,13 @@ def shift_route_file(src: pathlib.Path, dst: pathlib.Path, offset_s: float) -> i
                 el.set("depart", f"{depart - offset_s:g}")
             kept += 1
         elif el.tag in _FLOW_TAGS:
-            begin = parse_time_s(el.get("begin", "0")) or 0.0
+            begin = parse_time_s(el.get("begin", "0"))
             end = parse_time_s(el.get("end", "")) if el.get("end") else None
             if end is not None and end <= offset_s:
                 root.remove(el)
                 continue
-            el.set("begin", f"{max(0.0, begin - offset_s):g}")
+            if begin is not None:  # "triggered" and the like stay as they are
+                el.set("begin", f"{max(0.0, begin - offset_s):g}")
             if end is not None:
                 el.set("end", f"{end - offset_s:g}")
             kept += 1
