@@ -568,3 +568,19 @@ def test_moved_route_files_are_cached_by_their_bytes(tmp_path, monkeypatch):
     assert len(list((tmp_path / "cache" / "demand").iterdir())) == 1
     _routes(src, '<vehicle id="v" depart="170" route="x"/>')  # edited: not served stale
     assert departs() == ["70"]
+
+
+@pytest.mark.sumo
+def test_new_with_a_network_path_a_given_route_and_depot(sumo_files, tmp_path, capsys):
+    scenario = tmp_path / "given.toml"
+    argv = ["new", str(scenario), "--network", str(sumo_files["net"]), "--route", "A0B0,E4D4"]
+    assert main([*argv, "--depot-xy", "500,480"]) == 0
+    sc = load_scenario(scenario)
+    cfg = sc.world_config
+    assert cfg.network == str(sumo_files["net"].resolve()) and cfg.config is None
+    assert (cfg.target.origin_edge, cfg.target.destination_edge) == ("A0B0", "E4D4")
+    assert sc.uas.start_m == sc.uas.landing_m == (500.0, 480.0)
+    assert cfg.demand.periods and not cfg.demand.route_files  # randomTrips by default
+    assert sc.regression.model == "paper"  # no fitted spread for a network of one's own
+    assert "exists" in _fails([*argv, "--depot-xy", "500,480"], capsys)
+    assert "outside network" in _fails([*argv, "--depot-xy", "5000,480", "--force"], capsys)
