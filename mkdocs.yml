@@ -5,6 +5,7 @@ docs_dir: docs
 nav:
   - Home: index.md
   - One mission: missions.md
+  - Your own network and demand: demand.md
   - The method: method.md
   - Risk and calibration: risk-and-calibration.md
   - Fleets: fleets.md

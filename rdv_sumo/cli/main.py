@@ -1,5 +1,5 @@
-"""The `rdv-sumo` command line: run | fleet | scenarios | networks | history | batch | report |
-calibrate | animate | export."""
+"""The `rdv-sumo` command line: run | fleet | new | scenarios | networks | history | batch |
+report | calibrate | animate | export."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from rdv_sumo.cli import batch, calibrate, fleet, history, report, viz
+from rdv_sumo.cli import batch, calibrate, fleet, history, new, report, viz
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.build import run_scenario
 from rdv_sumo.mission.scenario import (
@@ -159,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
             help="with --gui: wall-clock ms per simulation step once the car has departed "
             "(default: [sumo] gui_delay_ms, else 100 ms per simulated second)",
         )
+    new.add_cli(sub, seed_arg)
     for name in ("run", "history", "batch", "fleet"):  # the commands that generate SUMO demand
         sub.choices[name].add_argument(
             "--no-cache",

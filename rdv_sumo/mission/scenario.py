@@ -14,6 +14,7 @@ import math
 import tomllib
 import types
 import typing
+import warnings
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 from typing import Any, Literal
@@ -31,6 +32,11 @@ from rdv_sumo.worlds.registry import WORLDS
 
 class ScenarioError(UserError):
     """A scenario file is wrong; the message names the file, the key and the fix."""
+
+
+class ScenarioWarning(UserWarning):
+    """A scenario file works but overrides something the user may not expect (e.g. a
+    .sumocfg's step length); the message names both values."""
 
 
 @dataclass(frozen=True)
@@ -395,6 +401,18 @@ def load_scenario(path: str | FsPath, overrides: dict[str, Any] | None = None) -
     return parse_scenario(apply_overrides(data, overrides or {}), str(path))
 
 
+_WARNED: dict = {}  # each warning once per process: a batch parses its scenario per mission
+
+
+def _line_of(source: str, text: str) -> int:
+    """The number of the first line of the file `source` that starts with `text` (0: none)."""
+    try:
+        lines = FsPath(source).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return 0
+    return next((i for i, line in enumerate(lines, 1) if line.strip().startswith(text)), 0)
+
+
 def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     where = str(source)
     world = data.get("world")
@@ -450,6 +468,13 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
     world_table = data.get(world_section)
     if not isinstance(world_table, dict):
         raise ScenarioError(f"{where}: world = '{world}' needs a [{world_section}] table")
+    try:  # the files the table names, relative to the scenario file, read and checked
+        world_table, notes = entry.prepare_table(world_table, FsPath(where).resolve().parent, ts)
+    except UserError as err:
+        raise ScenarioError(f"{where} [{world}]: {err}") from None
+    for note in notes:  # reported at the file's [world] line, where the user looks
+        line = _line_of(where, f"[{world}]")
+        warnings.warn_explicit(f"[{world}]: {note}", ScenarioWarning, where, line, registry=_WARNED)
     world_cfg = from_table(
         entry.config_class(), world_table, f"{where} [{world}]", strict=entry.strict
     )

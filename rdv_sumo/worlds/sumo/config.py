@@ -10,8 +10,12 @@ mission's seed and time step, passed to SumoWorld directly.
 from __future__ import annotations
 
 import math
+import pathlib
 from dataclasses import dataclass, field, fields
-from typing import Literal
+from typing import Any, Literal
+
+from rdv_sumo.worlds.base import WorldError
+from rdv_sumo.worlds.sumo.user_demand import read_sumocfg, sumocfg_mismatches
 
 
 def _check_range(
@@ -44,7 +48,8 @@ def _as_tuples(obj: object) -> None:
 
 @dataclass(frozen=True)
 class DemandConfig:
-    """Background traffic, generated with SUMO's randomTrips.py and routed with duarouter.
+    """Background traffic: generated with SUMO's randomTrips.py and routed with duarouter
+    (`periods`), and the user's own route files (`route_files`).
 
     Attributes:
         periods: Demand intervals as [begin_s, end_s, vehicles_per_hour] in simulation time (s
@@ -52,13 +57,22 @@ class DemandConfig:
             hours, e.g. [[0, 900, 400], [900, 1800, 1200]]. An empty list means no background
             traffic.
         scale: Multiplier on every period's vehicles_per_hour (one knob for batch sweeps of traffic
-            intensity). Range [0, 100].
+            intensity). With route files, SUMO's --scale on all the demand instead. Range
+            [0, 100].
         fringe_factor: How much more likely a trip starts/ends on an edge at the network's border
             than inside (randomTrips --fringe-factor); > 1 gives through traffic. Range [1, 100].
         min_trip_distance_m: Minimum straight-line distance between a trip's origin and destination,
             m (randomTrips --min-distance). Range [0, 10000].
         random_depart: Departures uniformly random within each period (true) or evenly spaced
             (false).
+        route_files: The user's own SUMO route files (vehicles, trips, flows; .rou.xml or
+            .rou.xml.gz), loaded beside the randomTrips periods; in a scenario file relative to
+            it. Every edge they name must be in the network. With route files the scenario
+            loader takes `periods` as empty unless the table gives it, and `scale` becomes
+            SUMO's --scale on all the demand. See docs/demand.md.
+        begin_offset_s: The route files' time at which the simulation starts, s: their vehicles
+            depart begin_offset_s earlier (those before it are left out), so a file of a whole
+            day can start at its rush hour. Range [0, 1e7].
     """
 
     periods: tuple[tuple[float, float, float], ...] = ((0.0, 3600.0, 600.0),)
@@ -66,6 +80,8 @@ class DemandConfig:
     fringe_factor: float = 5.0
     min_trip_distance_m: float = 300.0
     random_depart: bool = True
+    route_files: tuple[str, ...] = ()
+    begin_offset_s: float = 0.0
 
     def __post_init__(self) -> None:
         _as_tuples(self)
@@ -82,6 +98,10 @@ class DemandConfig:
         _check_range(t, "scale", self.scale, 0.0, 100.0)
         _check_range(t, "fringe_factor", self.fringe_factor, 1.0, 100.0)
         _check_range(t, "min_trip_distance_m", self.min_trip_distance_m, 0.0, 10000.0)
+        for i, f in enumerate(self.route_files):
+            if not (isinstance(f, str) and f):
+                raise ValueError(f"{t}.route_files[{i}] must be a file path, got {f!r}")
+        _check_range(t, "begin_offset_s", self.begin_offset_s, 0.0, 1e7)
 
 
 @dataclass(frozen=True)
@@ -267,6 +287,13 @@ class SumoWorldConfig:
         demand: `[sumo.demand]`: background traffic.
         drivers: `[sumo.drivers]`: the vType distribution.
         target: `[sumo.target]`: the target car's route and driver.
+        config: A SUMO configuration (.sumocfg) whose net-file, route-files and additional-files
+            the scenario uses (paths in it relative to it); the scenario's step, begin and
+            warm-up win, and where the .sumocfg differs loading warns with both values. The
+            scenario loader fills `network`, `route_files` and `additional_files` from it; give
+            `network` only when the .sumocfg names no net-file. See docs/demand.md.
+        additional_files: SUMO additional files loaded with the network (vTypes, traffic-light
+            programs, stops); in a scenario file relative to it.
     """
 
     network: str = "berlin_adlershof"
@@ -276,8 +303,11 @@ class SumoWorldConfig:
     demand: DemandConfig = field(default_factory=DemandConfig)
     drivers: DriverConfig = field(default_factory=DriverConfig)
     target: TargetConfig = field(default_factory=TargetConfig)
+    config: str | None = None
+    additional_files: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        _as_tuples(self)
         if not (isinstance(self.network, str) and self.network):
             raise ValueError(
                 f"sumo.network must name a network or a .net.xml path, got {self.network!r}"
@@ -287,6 +317,9 @@ class SumoWorldConfig:
             raise ValueError("sumo.time_to_teleport_s must be finite (≤ 0 disables teleporting)")
         if self.gui_delay_ms is not None:
             _check_range("sumo", "gui_delay_ms", self.gui_delay_ms, 0.0, 10000.0)
+        for i, f in enumerate(self.additional_files):
+            if not (isinstance(f, str) and f):
+                raise ValueError(f"sumo.additional_files[{i}] must be a file path, got {f!r}")
         for name, cls in (
             ("demand", DemandConfig),
             ("drivers", DriverConfig),
@@ -297,6 +330,63 @@ class SumoWorldConfig:
                     f"sumo.{name} must be a {cls.__name__}, "
                     f"got {type(getattr(self, name)).__name__}"
                 )
+
+
+def prepare_table(
+    table: dict[str, Any], *, folder: pathlib.Path, time_step_s: float
+) -> tuple[dict[str, Any], list[str]]:
+    """The `[sumo]` table of a scenario file in `folder`, made ready for SumoWorldConfig: its
+    file paths made absolute, its `config` (.sumocfg) read into `network`, `route_files` and
+    `additional_files`, and `periods` empty when the demand is route files and the table gives
+    none.  Returns the table and the warnings (the .sumocfg's times that the scenario's
+    override).  Raises WorldError for a .sumocfg that cannot be used; keys of the wrong type
+    are left for the loader to report."""
+    t = dict(table)
+    demand = t.get("demand", {})
+    demand = dict(demand) if isinstance(demand, dict) else demand
+
+    def absolute(paths: object) -> object:
+        if not (isinstance(paths, list) and all(isinstance(p, str) and p for p in paths)):
+            return paths
+        return [str((folder / pathlib.Path(p).expanduser()).resolve()) for p in paths]
+
+    route_files: object = (
+        absolute(demand.get("route_files", [])) if isinstance(demand, dict) else []
+    )
+    additional: object = absolute(t.get("additional_files", []))
+    warnings: list[str] = []
+    if isinstance(t.get("config"), str) and t["config"]:
+        cfg = read_sumocfg(folder / pathlib.Path(t["config"]).expanduser())
+        t["config"] = str(cfg.path)
+        if cfg.net_file is not None:
+            if "network" in t:
+                raise WorldError(
+                    f"both network = {t['network']!r} and config = {cfg.path.name!r} name the "
+                    f"network ({cfg.path.name} names {cfg.net_file}); remove one of them"
+                )
+            t["network"] = str(cfg.net_file)
+        elif "network" not in t:
+            raise WorldError(
+                f"SUMO configuration {cfg.path} names no net-file; add network = "
+                "'NAME or path' to [sumo]"
+            )
+        if isinstance(route_files, list):
+            route_files = [str(p) for p in cfg.route_files] + route_files
+        if isinstance(additional, list):
+            additional = [str(p) for p in cfg.additional_files] + additional
+        offset = demand.get("begin_offset_s", 0.0) if isinstance(demand, dict) else 0.0
+        warmup = t.get("warmup_s", SumoWorldConfig.warmup_s)
+        if all(isinstance(v, (int, float)) for v in (offset, warmup)):
+            warnings = sumocfg_mismatches(
+                cfg, step_s=time_step_s, begin_s=float(offset), warmup_s=float(warmup)
+            )
+    if isinstance(demand, dict) and route_files:
+        demand["route_files"] = route_files
+        demand.setdefault("periods", [])  # the user's demand alone, unless asked for more
+        t["demand"] = demand
+    if additional:
+        t["additional_files"] = additional
+    return t, warnings
 
 
 @dataclass(frozen=True)

@@ -41,9 +41,12 @@ from rdv_sumo.worlds.sumo.config import (
 from rdv_sumo.worlds.sumo.demand import (
     TARGET_TYPE,
     Driver,
+    check_user_files,
     draw_drivers,
     draw_target_driver,
     generate_background,
+    user_additional_files,
+    user_route_files,
     write_driver_files,
 )
 from rdv_sumo.worlds.sumo.gui import (
@@ -130,6 +133,7 @@ class SumoWorld:
         self.gui = gui
         self.network_path = resolve_network(config.network)
         self.network: SumoNetwork = load_network(self.network_path)
+        check_user_files(self.network, config)  # before any SUMO tool runs
         rng = np.random.default_rng([self.seed, _STREAM_DRIVERS])
         self.drivers: tuple[Driver, ...] = draw_drivers(config.drivers, rng)
         self.target_driver: Driver = draw_target_driver(self.drivers, config.target, rng)
@@ -315,7 +319,9 @@ class SumoWorld:
         routes = generate_background(
             self.network_path, self.config.demand, population, self._work_dir, self.seed
         )
-        self._files = (routes, [population, target])
+        routes += user_route_files(self.config.demand, self._work_dir)
+        user_additional = user_additional_files(self.config.additional_files, self._work_dir)
+        self._files = (routes, [*user_additional, population, target])
         return self._files
 
     def _sumo_args(
@@ -353,6 +359,9 @@ class SumoWorld:
         ]
         if route_files:
             args += ["--route-files", ",".join(map(str, route_files))]
+        demand = self.config.demand
+        if demand.route_files and demand.scale != 1.0:  # the cars TraCI adds are not scaled
+            args += ["--scale", f"{demand.scale:g}"]
         if self.gui:
             args += gui_args(self._work_dir)
         return args
