@@ -1,4 +1,4 @@
-"""Ships the top-level scenarios/ and networks/ inside the wheel, as rdv_sumo/_shipped/.
+"""Ships the top-level scenarios/, sweeps/ and networks/ inside the wheel, as rdv_sumo/_shipped/.
 
 The repository keeps them at the top (where users look for them); an installed package finds
 them through `rdv_sumo.shipped`.  Everything else is in pyproject.toml.
@@ -10,7 +10,7 @@ from pathlib import Path
 from setuptools import setup
 from setuptools.command.build_py import build_py
 
-SHIPPED = ("scenarios", "networks")
+SHIPPED = ("scenarios", "sweeps", "networks")  # rdv_sumo.shipped.SHIPPED finds them
 
 
 class BuildWithData(build_py):

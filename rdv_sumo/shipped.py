@@ -1,8 +1,9 @@
-"""Where the data shipped with the package lives: the scenarios and the network registry.
+"""Where the data shipped with the package lives: the scenarios, the example sweeps and the
+network registry.
 
-In a wheel they are `rdv_sumo/_shipped/{scenarios,networks}` (copied there by setup.py); in a
-source checkout or an editable install, the repository's top-level `scenarios/` and
-`networks/`.  Nothing is ever written here: files made on the spot go to `cache_dir()`.
+In a wheel they are `rdv_sumo/_shipped/{scenarios,sweeps,networks}` (copied there by
+setup.py); in a source checkout or an editable install, the repository's top-level
+`scenarios/`, `sweeps/` and `networks/`.  Nothing is ever written here: files made on the spot go to `cache_dir()`.
 """
 
 from __future__ import annotations
@@ -11,10 +12,11 @@ import os
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
+SHIPPED = ("scenarios", "sweeps", "networks")  # setup.py copies these into the wheel
 
 
 def shipped_dir(name: str) -> Path:
-    """The shipped folder `name` ("scenarios" or "networks")."""
+    """The shipped folder `name` (one of `SHIPPED`)."""
     for candidate in (_PACKAGE / "_shipped" / name, _PACKAGE.parent / name):
         if candidate.is_dir():
             return candidate
@@ -27,7 +29,7 @@ def shipped_dir(name: str) -> Path:
 def is_shipped(path: str | os.PathLike) -> bool:
     """True when `path` lies inside one of the shipped folders."""
     p = Path(path).resolve()
-    for name in ("scenarios", "networks"):
+    for name in SHIPPED:
         try:
             p.relative_to(shipped_dir(name))
             return True
@@ -45,3 +47,8 @@ def cache_dir(kind: str = "") -> Path:
 def shipped_scenarios() -> dict[str, Path]:
     """Name (file stem) → path of every shipped scenario, sorted by name."""
     return {p.stem: p for p in sorted(shipped_dir("scenarios").glob("*.toml"))}
+
+
+def shipped_sweeps() -> dict[str, Path]:
+    """Name (file stem) → path of every shipped example sweep, sorted by name."""
+    return {p.stem: p for p in sorted(shipped_dir("sweeps").glob("*.toml"))}

@@ -258,7 +258,7 @@ class DaskEngine:
         many = sorted(w for w, n in self.nthreads.items() if n > 1)
         if many:
             print(
-                f"rdv-sumo batch: warning: Dask worker {many[0]} has {self.nthreads[many[0]]} "
+                f"rdv-sumo: warning: Dask worker {many[0]} has {self.nthreads[many[0]]} "
                 "threads; missions in one process run one at a time (libsumo holds one "
                 "simulation per process): start workers with --nthreads 1",
                 file=sys.stderr,

@@ -36,7 +36,13 @@ import numpy as np
 import pandas as pd
 
 from rdv_sumo.batch.rows import read_rows
+from rdv_sumo.errors import UserError
 from rdv_sumo.outputs import atomic_path, canonical_json, write_figure
+
+
+class ReportError(UserError):
+    """The batch folder cannot be reported as asked (no rows, an unknown column)."""
+
 
 OUTCOMES = ("rendezvous", "abort", "failure")
 LABELS = {"rendezvous": "success", "abort": "abort", "failure": "failure"}
@@ -552,16 +558,12 @@ def _safe_name(key: str) -> str:
 
 def parse_reference(text: str | None) -> tuple[str, Any] | None:
     """ "planner.kind=risk_aware" -> ("planner.kind", "risk_aware"); numbers are parsed."""
+    from rdv_sumo.api import parse_assignment
+
     if text is None:
         return None
-    if "=" not in text:
-        raise ValueError(f"--reference must be KEY=VALUE (or none), got {text!r}")
-    key, value = text.split("=", 1)
-    try:
-        parsed: Any = json.loads(value)
-    except json.JSONDecodeError:
-        parsed = value
-    return key.strip(), parsed
+    key, value = parse_assignment(text, flag="--reference")
+    return key.strip(), value
 
 
 BUDGET_KEY = "uas.initial_energy_J"
@@ -652,13 +654,13 @@ def build_report(
     out = Path(out_dir)
     rows, meta = load_results(out)
     if rows.empty:
-        raise FileNotFoundError(
+        raise ReportError(
             f"no result rows in {out / 'rows'}; run `rdv-sumo batch SWEEP.toml --out {out}` first"
         )
     keys = list(by) if by else default_group_keys(rows, meta)
     missing = [k for k in keys if k not in rows]
     if missing:
-        raise KeyError(
+        raise ReportError(
             f"--by {missing[0]!r} is not a column of the rows; columns are "
             f"{', '.join(c for c in rows.columns)}"
         )
@@ -685,7 +687,10 @@ def build_report(
     if reference is not None:
         rkey, rvalue = reference
         if rkey not in rows:
-            raise KeyError(f"--reference key {rkey!r} is not a column of the rows")
+            raise ReportError(
+                f"--reference key {rkey!r} is not a column of the rows; columns are "
+                f"{', '.join(c for c in rows.columns)}"
+            )
         strata = [k for k in keys if k != rkey]
         comparison = comparison_table(rows, rkey, rvalue, strata, meta)
         if not comparison.empty:

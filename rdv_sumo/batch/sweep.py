@@ -23,7 +23,8 @@ A sweep file (TOML) names the base scenario(s) and the parameters to vary::
 - Keys are scenario keys; dotted keys address nested tables (``"sumo.demand.scale"``), and a
   TOML sub-table (``[grid.planner]`` with ``kind = [...]``) means the same as the dotted key.
 - Two keys are not scenario overrides. ``base`` is the scenario file, relative to the sweep
-  file or absolute; ``seed`` is the mission seed (default: the base scenario's ``seed``).
+  file or absolute, or the name of a shipped scenario (``base = "paper_high_risk"``, see
+  ``rdv-sumo scenarios``); ``seed`` is the mission seed (default: the base scenario's ``seed``).
 - ``base`` at the top of the file is a string (every mission) or a list (one more axis of the
   grid, the same as ``[grid] base = [...]``); a case may name its own ``base``.
 - In ``[grid]`` every value is the list of values to take (a list-valued parameter takes a
@@ -58,6 +59,7 @@ from rdv_sumo.mission.scenario import (
     read_toml,
 )
 from rdv_sumo.outputs import canonical_json
+from rdv_sumo.shipped import shipped_scenarios, shipped_sweeps
 
 __all__ = [
     "SPECIAL_KEYS",
@@ -67,8 +69,11 @@ __all__ = [
     "Sweep",
     "SweepError",
     "Task",
+    "flatten_table",
     "load_sweep",
     "parse_sweep",
+    "resolve_base",
+    "resolve_sweep_path",
     "task_id_for",
 ]
 
@@ -166,7 +171,7 @@ def task_id_for(scenario: dict[str, Any], seed: int) -> str:
     return digest[:16]
 
 
-def _flatten(
+def flatten_table(
     table: dict[str, Any], where: str, prefix: str = "", keep_tables: Sequence[str] = ()
 ) -> dict[str, Any]:
     """{"planner": {"kind": x}} -> {"planner.kind": x}; tables named in keep_tables stay."""
@@ -176,7 +181,7 @@ def _flatten(
         if isinstance(value, dict) and dotted not in keep_tables:
             if not value:
                 raise SweepError(f"{where}: table '{dotted}' is empty")
-            inner = _flatten(value, where, f"{dotted}.", keep_tables)
+            inner = flatten_table(value, where, f"{dotted}.", keep_tables)
         else:
             inner = {dotted: value}
         for k, v in inner.items():
@@ -237,14 +242,44 @@ def _describe_point(point: dict[str, Any]) -> str:
     return ", ".join(f"{k} = {v!r}" for k, v in point.items()) or "(the base scenario)"
 
 
+def resolve_sweep_path(name_or_path: str | Path) -> Path:
+    """A sweep file: a path, or the name of a shipped sweep (`rdv-sumo sweeps`)."""
+    text = str(name_or_path)
+    path = Path(text).expanduser()
+    if path.is_file():
+        return path
+    shipped = shipped_sweeps()
+    stem = text[:-5] if text.endswith(".toml") else text
+    if stem in shipped and "/" not in text and "\\" not in text:
+        return shipped[stem]
+    what = (
+        f"sweep file {text} does not exist"
+        if text.endswith(".toml") or "/" in text
+        else f"{text!r} is neither a sweep file nor a shipped sweep"
+    )
+    raise SweepError(
+        f"{what}; give the path to a .toml sweep or the name of a shipped sweep: "
+        f"{', '.join(shipped)} (`rdv-sumo sweeps` lists them)"
+    )
+
+
+def resolve_base(base: str, base_dir: str | Path) -> Path | None:
+    """A sweep's base scenario: a file (relative to the sweep file, or absolute), else the
+    name of a shipped scenario; None when it is neither."""
+    path = Path(base).expanduser()
+    path = path if path.is_absolute() else Path(base_dir) / path
+    if path.is_file():
+        return path
+    stem = base[:-5] if base.endswith(".toml") else base
+    if "/" not in base and "\\" not in base:
+        return shipped_scenarios().get(stem)
+    return None
+
+
 def load_sweep(path: str | Path, validate: bool = True) -> Sweep:
-    """Read, expand and (by default) validate a sweep file."""
-    p = Path(path)
-    if not p.is_file():
-        raise SweepError(
-            f"sweep file {p} does not exist; give the path to a .toml sweep "
-            "(see sweeps/ for examples)"
-        )
+    """Read, expand and (by default) validate a sweep file (a path, or a shipped sweep's
+    name)."""
+    p = resolve_sweep_path(path)
     try:
         data = read_toml(p)
     except ScenarioError as err:
@@ -285,7 +320,7 @@ def parse_sweep(
     fixed_table = data.get("fixed", {})
     if not isinstance(fixed_table, dict):
         raise SweepError(f"{where}: [fixed] must be a table of key = value")
-    fixed = _flatten(fixed_table, f"{where} [fixed]")
+    fixed = flatten_table(fixed_table, f"{where} [fixed]")
     if "base" in fixed:
         raise SweepError(f"{where} [fixed]: put 'base' at the top of the sweep file")
     if "seed" in fixed:
@@ -294,7 +329,7 @@ def parse_sweep(
     grid_table = data.get("grid", {})
     if not isinstance(grid_table, dict):
         raise SweepError(f"{where}: [grid] must be a table of key = [values]")
-    grid = _flatten(grid_table, f"{where} [grid]", keep_tables=("seed",))
+    grid = flatten_table(grid_table, f"{where} [grid]", keep_tables=("seed",))
     axes: dict[str, list[Any]] = {}
     top_base = data.get("base")
     if isinstance(top_base, list):
@@ -331,7 +366,7 @@ def parse_sweep(
     cases: list[dict[str, Any]] = []
     for i, case in enumerate(raw_cases):
         w = f"{where} [[cases]] #{i + 1}"
-        flat = _flatten(case, w)
+        flat = flatten_table(case, w)
         for key, value in flat.items():
             if key in axes:
                 raise SweepError(f"{w}: '{key}' is also swept in [grid]; keep one")
@@ -368,12 +403,13 @@ def parse_sweep(
                 'set base = "path/to/scenario.toml" at the top of the sweep'
             )
         if base not in bases:
-            bpath = Path(base).expanduser()
-            bpath = bpath if bpath.is_absolute() else Path(base_dir) / bpath
-            if not bpath.is_file():
+            bpath = resolve_base(base, base_dir)
+            if bpath is None:
                 raise SweepError(
                     f"{where}: base scenario {base!r} not found (looked for "
-                    f"{bpath}); paths are relative to the sweep file"
+                    f"{Path(base_dir) / Path(base).expanduser()}); give a scenario file, "
+                    f"relative to the sweep file, or the name of a shipped scenario: "
+                    f"{', '.join(shipped_scenarios())}"
                 )
             try:
                 bdata = read_toml(bpath)

@@ -9,10 +9,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rdv_sumo.batch.engines import BatchError, DaskEngine, LocalEngine
+from rdv_sumo.api import batch, load_sweep
 from rdv_sumo.batch.rows import done_task_ids
-from rdv_sumo.batch.run import default_workers, outcome_text, run_batch
-from rdv_sumo.batch.sweep import load_sweep
+from rdv_sumo.batch.run import outcome_text
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -47,50 +46,35 @@ def cmd_batch(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 0
-    if args.workers is not None and args.workers < 1:
-        raise BatchError(f"--workers must be at least 1, got {args.workers}")
     if args.scheduler and args.workers is not None:
         print(
-            "rdv-sumo batch: note: --workers is ignored with --scheduler (the cluster's "
+            "rdv-sumo: note: --workers is ignored with --scheduler (the cluster's "
             "workers run the missions)",
             file=sys.stderr,
         )
-    engine: LocalEngine | DaskEngine = (
-        DaskEngine(args.scheduler)
-        if args.scheduler
-        else LocalEngine(args.workers or default_workers())
-    )
-    n_done = len(done_task_ids(out / "rows") & {t.task_id for t in sweep.tasks})
-    print(
-        f"sweep {sweep.name}: {len(sweep.tasks)} missions, {n_done} already in {out}, "
-        f"{engine.describe()}",
-        file=sys.stderr,
-    )
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # `kill` stops it cleanly too
     try:
-        stats = run_batch(
+        stats = batch(
             sweep,
-            out,
-            progress=not args.no_progress,
-            retry_errors=args.retry_errors,
-            engine=engine,
+            out=out,
+            workers=args.workers,
+            scheduler=args.scheduler,
             keep_logs=args.keep_logs,
-        )
-    except BatchError as err:
-        print(f"rdv-sumo batch: error: {err}", file=sys.stderr)
-        return 2
+            retry_errors=args.retry_errors,
+            progress=not args.no_progress,
+        ).stats
     finally:
         signal.signal(signal.SIGTERM, previous)
     if stats.orphans:
         print(
-            f"note: {stats.orphans} rows in {out / 'rows'} belong to no mission of this sweep "
+            f"rdv-sumo: note: {stats.orphans} rows in {out / 'rows'} belong to no mission of this sweep "
             "(an earlier version of it?); `rdv-sumo report` leaves them out",
             file=sys.stderr,
         )
     rate = f", {stats.missions_per_hour:,.0f} missions/hour" if stats.ran else ""
     print(
-        f"{stats.ran} missions run ({outcome_text(stats.outcomes) or 'none'}), "
-        f"{stats.skipped} skipped as done, in {stats.wall_time_s:.1f} s{rate}"
+        f"sweep {sweep.name}: {stats.ran} missions run ({outcome_text(stats.outcomes) or 'none'}), "
+        f"{stats.skipped} skipped as done, in {stats.wall_time_s:.1f} s{rate} ({stats.engine})"
     )
     if stats.outcomes.get("error"):
         print(
@@ -109,7 +93,9 @@ def add_cli(sub: argparse._SubParsersAction) -> None:
         description="Run every mission of a sweep file; one Parquet row per "
         "mission in DIR/rows.  Re-running resumes.",
     )
-    p.add_argument("sweep", help="sweep TOML (see sweeps/example.toml)")
+    p.add_argument(
+        "sweep", help="sweep TOML file or the name of a shipped sweep (see `rdv-sumo sweeps`)"
+    )
     p.add_argument(
         "--workers", type=int, default=None, help="local worker processes (default: the CPU count)"
     )

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import pathlib
 import time
 
 import numpy as np
 
+from rdv_sumo.api import history, load_mission_scenario
 from rdv_sumo.history.make import (
     DEFAULT_PROBE_SPACING_S,
     DEFAULT_PROBES_PER_RUN,
@@ -22,13 +22,11 @@ from rdv_sumo.history.probes import default_workers
 from rdv_sumo.history.store import History
 from rdv_sumo.mission.profiles import (
     default_output_path,
-    make_and_write,
     network_spread_path,
     network_spread_requests,
 )
 from rdv_sumo.mission.scenario import ScenarioError, load_scenario, resolve_scenario_path
 from rdv_sumo.outputs import atomic_path
-from rdv_sumo.viz.history import write_history_plot
 
 
 def _summary_lines(
@@ -112,35 +110,23 @@ def cmd_network_spread(args: argparse.Namespace) -> int:
 def cmd_history(args: argparse.Namespace) -> int:
     if args.network_spread:
         return cmd_network_spread(args)
-    scenario = load_scenario(resolve_scenario_path(args.scenario))
+    scenario = load_mission_scenario(args.scenario)
     out = pathlib.Path(args.out) if args.out else default_output_path(scenario)
     workers = default_workers(args.runs) if args.workers is None else args.workers
-    for name, value, low in (
-        ("--runs", args.runs, 1),
-        ("--workers", workers, 1),
-        ("--probes", args.probes, 1),
-    ):
-        if value < low:
-            raise ScenarioError(f"{name} must be at least {low}, got {value}")
-    if not (args.probe_spacing >= 0 and math.isfinite(args.probe_spacing)):
-        raise ScenarioError(
-            f"--probe-spacing must be a non-negative number of seconds, got {args.probe_spacing}"
-        )
     start = time.perf_counter()
-    history = make_and_write(
+    made = history(
         scenario,
-        out,
+        out=out,
         runs=args.runs,
         seed=args.seed,
         workers=workers,
         probes_per_run=args.probes,
         probe_spacing_s=args.probe_spacing,
+        plot=not args.no_plot,
         progress=not args.no_progress,
     )
-    if not args.no_plot:
-        write_history_plot(out.with_suffix(".png"), history)
     seconds = time.perf_counter() - start
-    print("\n".join(_summary_lines(history, out, not args.no_plot, seconds, workers)))
+    print("\n".join(_summary_lines(made, out, not args.no_plot, seconds, workers)))
     return 0
 
 

@@ -1,5 +1,6 @@
-"""The `rdv-sumo` command line: run | fleet | scenarios | networks | history | batch | report |
-calibrate | animate | export."""
+"""The `rdv-sumo` command line: run | fleet | scenarios | sweeps | networks | history | batch |
+report | calibrate | animate | export.  Each command calls the Python API (`rdv_sumo.api`) and
+adds its defaults for where files go and its printed lines."""
 
 from __future__ import annotations
 
@@ -10,78 +11,62 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from rdv_sumo.api import load_mission_scenario, parse_assignment, run, summary_text
 from rdv_sumo.cli import batch, calibrate, fleet, history, report, viz
 from rdv_sumo.errors import UserError
-from rdv_sumo.mission.build import run_scenario
-from rdv_sumo.mission.scenario import (
-    DEFAULT_SCENARIO,
-    MAX_SEED,
-    load_scenario,
-    resolve_scenario_path,
-    scenario_description,
-)
-from rdv_sumo.outputs import write_run
-from rdv_sumo.shipped import shipped_scenarios
+from rdv_sumo.mission.scenario import DEFAULT_SCENARIO, MAX_SEED, scenario_description
+from rdv_sumo.shipped import shipped_scenarios, shipped_sweeps
 from rdv_sumo.worlds.sumo import demand_cache
 
 
-def _fmt(value: object, unit: str = "", digits: int = 1) -> str:
-    if value is None:
-        return "—"
-    if isinstance(value, float):
-        return f"{value:.{digits}f}{unit}"
-    return f"{value}{unit}"
+def set_arg(text: str) -> tuple[str, object]:
+    """`--set KEY=VALUE` (`rdv_sumo.api.parse_assignment`) as an argparse type."""
+    try:
+        return parse_assignment(text)
+    except UserError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
-def human_summary(summary: dict) -> str:
-    lines = [
-        f"scenario   {summary.get('scenario')}  (seed {summary.get('seed')}, "
-        f"planner {summary.get('planner_kind')})",
-        f"outcome    {summary.get('outcome')}  — {summary.get('reason', '')}",
-        f"decision   {summary.get('decision')} at t = {_fmt(summary.get('decision_time_s'), ' s')}, "
-        f"ρ = {_fmt(summary.get('rho_at_decision_J'), ' J')}",
-        f"energy     {_fmt(summary.get('energy_left_J'), ' J', 0)} left "
-        f"(minimum {_fmt(summary.get('min_energy_J'), ' J', 0)})",
-    ]
-    if "network" in summary:
-        lines.append(
-            f"network    {summary['network']}  (SUMO time {_fmt(summary.get('sumo_time_s'), ' s')})"
-        )
-    return "\n".join(lines)
+def add_set_option(p: argparse.ArgumentParser) -> None:
+    """The scenario overrides of a command: `--set KEY=VALUE`, repeatable."""
+    p.add_argument(
+        "--set",
+        type=set_arg,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change a scenario key, e.g. --set planner.kind=robust (repeatable; the value "
+        "is read as JSON, else as a string)",
+    )
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-
-    scenario = load_scenario(resolve_scenario_path(args.scenario))
+    scenario = load_mission_scenario(args.scenario, **dict(args.set))
     seed = scenario.seed if args.seed is None else args.seed
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-seed{seed}"
-    result = run_scenario(scenario, seed, gui=args.gui)
-    figures = {}
-    if result.log and not args.no_figures:
-        from rdv_sumo.viz.map import map_figure
-        from rdv_sumo.viz.mission import mission_figures
-        from rdv_sumo.viz.rundata import RunData
-
-        figures = mission_figures(
-            result,
-            scenario.regression.make_basis(),
-            scenario.risk.max_risk_J,
-            scenario.uas.reserve_energy_J,
-        )
-        figures["map.png"] = map_figure(
-            RunData.from_memory(result.summary, result.log, result.run_files)
-        )
-    written = write_run(out, result.summary, result.log, figures, result.run_files)
-    print(human_summary(result.summary))
-    if result.summary["outcome"] == "error":
+    result = run(scenario, seed=seed, gui=args.gui)
+    written = result.save(out, figures=not args.no_figures)
+    print(summary_text(result.summary))
+    if result.outcome == "error":
         print(f"rdv-sumo: error: {result.summary['reason']}", file=sys.stderr)
     print(f"results    {out}/: {', '.join(written)}")
-    return 2 if result.summary["outcome"] == "error" else 0
+    return 2 if result.outcome == "error" else 0
+
+
+def _listing(items: dict[str, Path], describe: object) -> None:
+    """One line per shipped file: its name, its description and where it is."""
+    width = max((len(n) for n in items), default=0) + 2
+    for name, path in items.items():
+        print(f"{name:{width}s}{describe(path)}  ({path})")  # type: ignore[operator]
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
-    for name, path in shipped_scenarios().items():
-        print(f"{name:26s} {scenario_description(path)}")
+    _listing(shipped_scenarios(), scenario_description)
+    return 0
+
+
+def cmd_sweeps(args: argparse.Namespace) -> int:
+    _listing(shipped_sweeps(), scenario_description)  # a sweep's description line, the same key
     return 0
 
 
@@ -127,17 +112,22 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="output directory (default: runs/NAME-seedN)")
     run.add_argument("--gui", action="store_true", help="show the mission in sumo-gui")
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    add_set_option(run)
     run.set_defaults(func=cmd_run)
 
-    scen = sub.add_parser("scenarios", help="list the scenarios shipped with rdv-sumo")
+    scen = sub.add_parser("scenarios", help="list the scenarios shipped with rdv-sumo (and where)")
     scen.set_defaults(func=cmd_scenarios)
+
+    sweeps = sub.add_parser("sweeps", help="list the example sweeps shipped with rdv-sumo")
+    sweeps.set_defaults(func=cmd_sweeps)
 
     nets = sub.add_parser("networks", help="list the named road networks")
     nets.set_defaults(func=cmd_networks)
 
-    for module in (history, batch, report, calibrate, viz):
+    for module in (history, batch, report, viz):
         module.add_cli(sub)
-    fleet.add_cli(sub, seed_arg)
+    calibrate.add_cli(sub, add_set_option)
+    fleet.add_cli(sub, seed_arg, add_set_option)
     for name in ("run", "history", "batch", "fleet"):  # the commands that generate SUMO demand
         sub.choices[name].add_argument(
             "--no-cache",

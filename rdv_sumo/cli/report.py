@@ -3,31 +3,22 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any
 
+from rdv_sumo.api import report
 from rdv_sumo.batch.report import __doc__ as REPORT_DOC
-from rdv_sumo.batch.report import build_report, parse_reference
+from rdv_sumo.batch.report import parse_reference
 
 
 def cmd_report(args: argparse.Namespace) -> int:
     reference: Any = "default"
     if args.reference is not None:
         reference = None if args.reference.lower() == "none" else parse_reference(args.reference)
-    try:
-        report = build_report(
-            args.dir,
-            by=args.by,
-            reference=reference,
-            figures=not args.no_figures,
-            report_dir=args.out,
-        )
-    except (FileNotFoundError, KeyError, ValueError) as err:
-        msg = err.args[0] if err.args else str(err)
-        print(f"rdv-sumo report: error: {msg}", file=sys.stderr)
-        return 2
-    print(report.text, end="")
-    print(f"\nwritten    {', '.join(str(p) for p in report.files)}")
+    made = report(
+        args.dir, by=args.by, reference=reference, figures=not args.no_figures, out=args.out
+    )
+    print(made.text, end="")
+    print(f"\nwritten    {', '.join(str(p) for p in made.files)}")
     return 0
 
 
