@@ -35,8 +35,9 @@ def process_pool(workers: int, start_method: str = "spawn") -> ProcessPoolExecut
 
 
 def progress_bar(total: int, unit: str, enabled: bool = True, **options: Any) -> Any:
-    """A tqdm bar on stderr (disabled unless `enabled`); `options` go to tqdm."""
-    from tqdm import tqdm  # only the commands that show progress pay for the import
+    """A tqdm bar on stderr, or a notebook's widget (`tqdm.auto`), disabled unless `enabled`;
+    `options` go to tqdm."""
+    from tqdm.auto import tqdm  # only the commands that show progress pay for the import
 
     return tqdm(
         total=total, unit=unit, file=sys.stderr, disable=not enabled, dynamic_ncols=True, **options

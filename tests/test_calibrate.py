@@ -90,8 +90,10 @@ def test_a_forecast_past_the_end_of_the_log_is_not_scored():
 def test_no_runs_is_a_clear_error(tmp_path):
     with pytest.raises(CalibrationError, match="not a folder"):
         list(read_runs(tmp_path / "nowhere"))
-    with pytest.raises(CalibrationError, match="no scoreable plan"):
+    with pytest.raises(CalibrationError, match="no run folder .* at or below"):
         collect(read_runs(tmp_path))
+    with pytest.raises(CalibrationError, match="no scoreable plan"):
+        collect([])
 
 
 @pytest.mark.sumo

@@ -70,6 +70,18 @@ def read_runs(folder: str | Path) -> Iterator[tuple[str, dict[str, Any], pd.Data
     found = sorted(
         p.parent for p in root.rglob("log.parquet") if (p.parent / "summary.json").is_file()
     )
+    if not found and (root / "rows").is_dir():  # a batch run without --keep-logs
+        raise CalibrationError(
+            f"{root} is a batch folder without its missions' logs (no {root / 'runs'}); "
+            f"run the batch again with --keep-logs (`rdv-sumo batch SWEEP --out {root} "
+            "--keep-logs`), which keeps each mission's run folder for calibrate"
+        )
+    if not found:
+        raise CalibrationError(
+            f"no run folder (summary.json with log.parquet) at or below {root}; give a run "
+            "folder, a folder of run folders, a fleet run's folder, or a batch DIR made "
+            "with --keep-logs"
+        )
     for run in found:
         name = run.name if run.parent.name != "missions" else f"{run.parent.parent.name}/{run.name}"
         summary = json.loads((run / "summary.json").read_text())

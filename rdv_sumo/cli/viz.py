@@ -17,6 +17,7 @@ from typing import Any
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
+    from rdv_sumo.pool import progress_bar
     from rdv_sumo.viz.animate import animate
     from rdv_sumo.viz.fleetdata import FleetRunData, is_fleet_folder
     from rdv_sumo.viz.rundata import RunData
@@ -30,10 +31,20 @@ def cmd_animate(args: argparse.Namespace) -> int:
     else:
         run = RunData.load(args.run_dir)
         frames = len(run.log)
-    animate(run, out, fps=args.fps, net_file=args.net)
+    bar = progress_bar(frames, "frame", not args.no_progress, mininterval=0.5, desc="animate")
+    try:
+        animate(
+            run,
+            out,
+            fps=args.fps,
+            net_file=args.net,
+            progress=lambda done, total: bar.update(done - bar.n),
+        )
+    finally:
+        bar.close()
     print(
-        f"animation  {out}: {frames} frames at {args.fps:g} fps "
-        f"({time.perf_counter() - start:.1f} s)"
+        f"animation  {out}: {frames / args.fps:.1f} s of video ({frames} frames at "
+        f"{args.fps:g} fps), made in {time.perf_counter() - start:.1f} s wall time"
     )
     return 0
 
@@ -68,6 +79,7 @@ def add_cli(sub: Any) -> None:
     anim.add_argument("--out", default=None, help="video file (default RUN_DIR/animation.mp4)")
     anim.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
     anim.add_argument("--net", default=None, help="network file, if scenario.json's is gone")
+    anim.add_argument("--no-progress", action="store_true", help="no progress bar")
     anim.set_defaults(func=cmd_animate)
 
     exp = sub.add_parser("export", help="the tracks of one run as GeoJSON")

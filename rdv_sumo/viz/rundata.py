@@ -30,6 +30,20 @@ class RunFolderError(UserError):
     """A run folder lacks what is asked of it; the message says what and how to fix it."""
 
 
+def not_a_run_folder(d: Path) -> str:
+    """What to say of a folder that holds none of a run folder's files."""
+    expected = ", ".join(REQUIRED_FILES)
+    if (d / "rows").is_dir():  # a batch folder: its missions' folders are under runs/
+        return (
+            f"{d} is a batch folder, not a run folder; give one of its missions' folders, "
+            f"{d / 'runs'}/NAME (made by `rdv-sumo batch --keep-logs`)"
+        )
+    return (
+        f"{d} is not a run folder (it has none of {expected}); give the --out folder of "
+        "`rdv-sumo run` or `rdv-sumo fleet`"
+    )
+
+
 @dataclass
 class RunData:
     summary: dict[str, Any]
@@ -49,6 +63,8 @@ class RunData:
                 f"run folder {d} does not exist; give the --out folder of `rdv-sumo run`"
             )
         missing = [n for n in REQUIRED_FILES if not (d / n).is_file()]
+        if len(missing) == len(REQUIRED_FILES):
+            raise RunFolderError(not_a_run_folder(d))
         if missing:
             raise RunFolderError(
                 f"run folder {d} has no {', '.join(missing)}; re-run the "
