@@ -1,13 +1,15 @@
-"""Every command-line input that can be wrong: one line on stderr, exit code 2, no traceback."""
+"""Every command-line input that can be wrong: one line on stderr, exit code 2, no traceback;
+and what the commands say they made, and where."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from rdv_sumo.cli.main import main
-from rdv_sumo.shipped import shipped_scenarios
+from rdv_sumo.shipped import shipped_scenarios, shipped_sweeps
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,3 +75,90 @@ def test_scenarios_lists_every_shipped_scenario_with_its_description(capsys):
     lines = capsys.readouterr().out.splitlines()
     assert [line.split()[0] for line in lines] == list(shipped_scenarios())
     assert all(len(line.split(None, 1)) == 2 for line in lines)
+
+
+def test_scenarios_prints_where_each_scenario_is(capsys):
+    assert main(["scenarios"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    for line, (name, path) in zip(lines, shipped_scenarios().items(), strict=True):
+        assert line.startswith(name) and line.endswith(f"({path})") and path.is_file()
+
+
+def test_sweeps_lists_the_shipped_sweeps_with_their_paths(capsys):
+    assert main(["sweeps"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == list(shipped_sweeps())
+    assert "example" in shipped_sweeps()
+    for line, path in zip(lines, shipped_sweeps().values(), strict=True):
+        assert line.endswith(f"({path})") and path.is_file()
+        assert len(line.split()) > 2  # a description between name and path
+
+
+def test_batch_takes_a_shipped_sweep_by_name(tmp_path, capsys):
+    assert main(["batch", "example", "--dry-run", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split("\t") == ["task_id", "base", "seed", "planner.kind", "done"]
+    assert len(out) == 7 and all(line.split("\t")[1] == "paper_high_risk" for line in out[1:])
+
+
+def test_an_unknown_sweep_name_lists_the_shipped_ones(capsys):
+    msg = _fails(["batch", "exampel"], capsys)
+    assert "'exampel' is neither a sweep file nor a shipped sweep" in msg
+    assert "example" in msg and "rdv-sumo sweeps" in msg
+
+
+def test_report_errors_have_the_common_prefix(tmp_path, capsys):
+    msg = _fails(["report", str(tmp_path)], capsys)
+    assert msg.startswith("rdv-sumo: error: no result rows in") and "rdv-sumo batch" in msg
+    msg = _fails(["report", str(tmp_path), "--reference", "planner.kind"], capsys)
+    assert msg.startswith("rdv-sumo: error: --reference takes KEY=VALUE")
+
+
+def test_a_bad_set_is_a_one_line_error(capsys):
+    msg = _fails(["run", "paper_low_risk", "--set", "planner.kind"], capsys)
+    assert "--set takes KEY=VALUE" in msg
+    msg = _fails(["run", "paper_low_risk", "--set", "planner.knd=robust"], capsys)
+    assert "unknown key 'knd'" in msg and "[planner]" in msg
+
+
+def test_animate_on_a_folder_that_is_not_a_run(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("not a run")
+    msg = _fails(["animate", str(tmp_path)], capsys)
+    assert f"{tmp_path} is not a run folder" in msg
+    assert "summary.json, log.parquet, scenario.json, route.parquet" in msg
+    assert "re-run" not in msg  # nothing was ever run here: nothing to re-run
+    (tmp_path / "rows").mkdir()  # a batch folder: its missions' folders are under runs/
+    msg = _fails(["animate", str(tmp_path)], capsys)
+    assert "is a batch folder" in msg and str(tmp_path / "runs") in msg
+
+
+def test_calibrate_on_a_batch_without_logs_names_keep_logs(tmp_path, capsys):
+    (tmp_path / "rows").mkdir()
+    (tmp_path / "rows" / "0123456789abcdef.parquet").write_bytes(b"")
+    msg = _fails(["calibrate", str(tmp_path), "--no-figures"], capsys)
+    assert msg.startswith("rdv-sumo: error:") and "--keep-logs" in msg
+    assert "no scoreable plan" not in msg
+
+
+def test_fit_shape_on_evaluation_seeds_is_refused(capsys):
+    msg = _fails(["calibrate", "paper_low_risk", "--fit-shape", "--seeds", "1000:1002"], capsys)
+    assert msg.startswith("rdv-sumo: error: --fit-shape") and "--seeds 200:400" in msg
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("paper") / "run"
+    assert main(["run", "paper_low_risk", "--out", str(out), "--no-figures"]) == 0
+    return out
+
+
+def test_animate_says_the_video_its_length_and_the_wall_time(paper_run, capsys):
+    capsys.readouterr()
+    video = paper_run / "short.gif"
+    assert main(["animate", str(paper_run), "--out", str(video), "--fps", "25"]) == 0
+    captured = capsys.readouterr()
+    frames = len(pd.read_parquet(paper_run / "log.parquet"))
+    last = captured.out.strip().splitlines()[-1]
+    assert last.startswith(f"animation  {video}: {frames / 25:.1f} s of video ({frames} frames")
+    assert last.endswith(" s wall time") and video.is_file()
+    assert f"{frames}/{frames}" in captured.err  # the progress bar reached the last frame

@@ -86,14 +86,20 @@ def test_the_wheel_ships_scenarios_and_the_registry(installed):
     target, empty, env = installed
     code = (
         "import rdv_sumo, rdv_sumo.shipped as s; print(rdv_sumo.__file__); "
-        "print(s.shipped_dir('networks')); print(sorted(s.shipped_scenarios()))"
+        "print(s.shipped_dir('networks')); print(sorted(s.shipped_scenarios())); "
+        "print(s.shipped_sweeps()['example']); "
+        "print(rdv_sumo.load_sweep('example').tasks[0].source)"
     )
     out = _run([str(target / "bin" / "python"), "-c", code], empty, env)
     assert out.returncode == 0, out.stderr
-    package, networks, names = out.stdout.splitlines()
+    package, networks, names, sweep, base = out.stdout.splitlines()
     assert Path(package).resolve().is_relative_to(target.resolve())
     assert Path(networks).resolve().is_relative_to(target.resolve())
     assert "berlin_adlershof" in names and "paper_low_risk" in names
+    # the example sweeps ship too, and their bases (shipped scenarios by name) resolve there
+    assert Path(sweep).resolve().is_relative_to(target.resolve())
+    assert Path(base).name == "paper_high_risk.toml"
+    assert Path(base).resolve().is_relative_to(target.resolve())
 
 
 @pytest.mark.sumo
