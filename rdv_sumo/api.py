@@ -374,6 +374,7 @@ def run(
     gui: bool = False,
     out: PathLike | None = None,
     figures: bool = True,
+    progress: bool = True,
 ) -> MissionRun:
     """Fly one rendezvous mission.
 
@@ -384,6 +385,8 @@ def run(
         gui: show the mission in sumo-gui (SUMO worlds).
         out: also write the run folder there (as `MissionRun.save`); None writes nothing.
         figures: with `out`, also write the PNG figures.
+        progress: show a progress bar of the mission time flown (its end is the scenario's
+            ``max_duration_s``; most missions land before it).
 
     Returns:
         MissionRun: ``.summary`` (dict), ``.log`` (a pandas DataFrame, one row per step),
@@ -402,7 +405,8 @@ def run(
 
     s = load_mission_scenario(scenario)
     seed = s.seed if seed is None else seed
-    done = MissionRun(s, seed, run_scenario(s, seed, gui=gui))
+    with _time_bar(s.mission.max_duration_s, "mission (s flown)", progress) as on_step:
+        done = MissionRun(s, seed, run_scenario(s, seed, gui=gui, on_step=on_step))
     if out is not None:
         done.save(out, figures=figures)
     return done
@@ -568,7 +572,10 @@ def run_fleet(
 
     fs = load_fleet_scenario(scenario, **overrides)
     seed = fs.scenario.seed if seed is None else seed
-    with _fleet_progress(fs, progress) as on_step:
+    # the order window and the drain: the longest a fleet run lasts
+    total_s = fs.fleet.duration_s + fs.fleet.drain_s
+    with _time_bar(total_s, "fleet (simulated s)", progress) as on_time:
+        on_step = None if on_time is None else (lambda clock: on_time(clock.t))
         result = FleetRun(fs, seed, gui=gui, on_step=on_step).run()
     done = FleetRunResult(fs, seed, result)
     if out is not None:
@@ -577,22 +584,23 @@ def run_fleet(
 
 
 @contextlib.contextmanager
-def _fleet_progress(fs: FleetScenario, enabled: bool) -> Iterator[Any]:
-    """A bar of simulated seconds (the order window and the drain: the run's longest end)."""
+def _time_bar(total_s: float, desc: str, enabled: bool) -> Iterator[Any]:
+    """A progress bar of simulated seconds up to `total_s`; yields its `on_step(t_s)` (None
+    when disabled).  A run that ends early closes it where it stopped."""
     if not enabled:
         yield None
         return
     from rdv_sumo.pool import progress_bar
 
-    total = fs.fleet.duration_s + fs.fleet.drain_s
-    bar = progress_bar(round(total), "s", mininterval=0.5, desc="fleet (simulated s)")
+    bar = progress_bar(round(total_s), "s", mininterval=0.5, desc=desc)
 
-    def on_step(clock: Any) -> None:
-        bar.update(max(0, min(round(clock.t), bar.total) - bar.n))
-        bar.set_postfix_str(f"{sum(d.flying for d in clock.drones)} airborne", refresh=False)
+    def on_step(t_s: float) -> None:
+        bar.update(max(0, min(round(t_s), bar.total) - bar.n))
 
     try:
         yield on_step
+        bar.total = bar.n  # ended before total_s, as most runs do: the bar shows it complete
+        bar.refresh()
     finally:
         bar.close()
 

@@ -44,7 +44,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = load_mission_scenario(args.scenario, **dict(args.set))
     seed = scenario.seed if args.seed is None else args.seed
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-seed{seed}"
-    result = run(scenario, seed=seed, gui=args.gui)
+    result = run(scenario, seed=seed, gui=args.gui, progress=not args.no_progress)
     written = result.save(out, figures=not args.no_figures)
     print(summary_text(result.summary))
     if result.outcome == "error":
@@ -112,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="output directory (default: runs/NAME-seedN)")
     run.add_argument("--gui", action="store_true", help="show the mission in sumo-gui")
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_set_option(run)
     run.set_defaults(func=cmd_run)
 

@@ -4,6 +4,7 @@ the profile, the prior, ψ and the planner, each made once."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
@@ -176,9 +177,15 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
     )
 
 
-def run_scenario(scenario: Scenario, seed: int | None = None, gui: bool = False) -> MissionResult:
+def run_scenario(
+    scenario: Scenario,
+    seed: int | None = None,
+    gui: bool = False,
+    on_step: Callable[[float], None] | None = None,
+) -> MissionResult:
     """Build the world and the mission, fly it, close the world.  The result carries the
-    run-folder files that describe the flight (`run_files`: scenario.json, route.parquet).
+    run-folder files that describe the flight (`run_files`: scenario.json, route.parquet);
+    `on_step(t_s)` is called after each step flown (`Mission.run`).
 
     A scenario that cannot be built or run (a bad edge id, a route that does not connect, a
     start off the map, a missing profile) gives outcome "error" with the reason: no traceback.
@@ -190,7 +197,7 @@ def run_scenario(scenario: Scenario, seed: int | None = None, gui: bool = False)
         world = make_world(scenario, seed, gui)
         profile = load_profile(scenario, world)
         mission = build_mission(scenario, world, profile)
-        result = mission.run()
+        result = mission.run(on_step)
         report = world.summary()
         result.run_files = run_files(scenario, seed, world, mission.uas_config)
     except UserError as err:

@@ -15,6 +15,7 @@ The mission sees the car only through the `World` protocol and never asks which 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -299,8 +300,9 @@ class Mission:
         ]
 
     # -- the loop ---------------------------------------------------------------------------
-    def run(self) -> MissionResult:
-        """Fly the whole mission on the mission's own world (one drone, one car, one clock)."""
+    def run(self, on_step: Callable[[float], None] | None = None) -> MissionResult:
+        """Fly the whole mission on the mission's own world (one drone, one car, one clock);
+        `on_step(t_s)` after each step flown, t_s the mission time (a progress bar's)."""
         # The paper's initial data: `warmup_steps` samples, the last one taken now.  The reset
         # observation is one step older and is not learned from.
         obs = self.world.reset()
@@ -309,6 +311,8 @@ class Mission:
             self._learn(obs)
         self.start(obs)
         while self.step():
+            if on_step is not None:
+                on_step(self._k * self.config.time_step_s)
             self.observe(self.world.step())
         return self.result()
 
