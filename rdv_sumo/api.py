@@ -318,7 +318,7 @@ class MissionRun:
 
         Example:
             >>> import rdv_sumo as rs
-            >>> fig = rs.run("paper_low_risk").plot_map()
+            >>> fig = rs.run("paper_low_risk", progress=False).plot_map()
             >>> fig.savefig("map.png")
         """
         from rdv_sumo.viz.map import map_figure
@@ -353,7 +353,7 @@ class MissionRun:
 
         Example:
             >>> import rdv_sumo as rs
-            >>> rs.run("paper_low_risk").save("out/paper_low_risk")[:2]
+            >>> rs.run("paper_low_risk", progress=False).save("out/paper_low_risk")[:2]
             ['summary.json', 'log.parquet']
         """
         from rdv_sumo.outputs import write_run
@@ -396,10 +396,10 @@ def run(
 
     Example:
         >>> import rdv_sumo as rs
-        >>> result = rs.run("paper_high_risk", seed=1)
-        >>> result.summary["outcome"]
-        'rendezvous'
-        >>> result.log[["time_s", "energy_J"]].tail(1)  # doctest: +SKIP
+        >>> result = rs.run("paper_high_risk", seed=1, progress=False)
+        >>> result.summary["outcome"], result.summary["decision"]  # ρ above the threshold
+        ('abort', 'abort')
+        >>> result.log[["time_s", "phase", "energy_J", "rho_J"]].tail(1)  # doctest: +SKIP
     """
     from rdv_sumo.mission.build import run_scenario
 
@@ -474,7 +474,7 @@ class FleetRunResult:
 
         Example:
             >>> import rdv_sumo as rs
-            >>> fleet = rs.run_fleet("berlin_fleet", **{"fleet.duration_s": 30.0})
+            >>> fleet = rs.run_fleet("berlin_fleet", **{"fleet.duration_s": 30.0})  # doctest: +SKIP
             >>> fleet.plot_map().savefig("fleet_map.png")  # doctest: +SKIP
         """
         from rdv_sumo.viz.fleet import fleet_map
@@ -564,9 +564,9 @@ def run_fleet(
 
     Example:
         >>> import rdv_sumo as rs
-        >>> fleet = rs.run_fleet("berlin_fleet", **{"fleet.cars": 40, "fleet.duration_s": 60.0})
-        >>> fleet.summary["delivered"] <= fleet.summary["orders"]
-        True
+        >>> small = {"fleet.cars": 40, "fleet.duration_s": 60.0, "fleet.order_rate_per_h": 300.0}
+        >>> fleet = rs.run_fleet("berlin_fleet", seed=1000, **small)  # doctest: +SKIP
+        >>> fleet.orders["outcome"].value_counts()  # doctest: +SKIP
     """
     from rdv_sumo.fleet.run import FleetRun
 
@@ -599,8 +599,9 @@ def _time_bar(total_s: float, desc: str, enabled: bool) -> Iterator[Any]:
 
     try:
         yield on_step
-        bar.total = bar.n  # ended before total_s, as most runs do: the bar shows it complete
-        bar.refresh()
+        if bar.n:  # ended before total_s, as most runs do: the bar shows it complete
+            bar.total = bar.n
+            bar.refresh()
     finally:
         bar.close()
 
@@ -686,7 +687,7 @@ def batch(
 
     Example:
         >>> import rdv_sumo as rs
-        >>> done = rs.batch("example", workers=2)
+        >>> done = rs.batch("example", workers=2)  # doctest: +SKIP
         >>> done.rows.groupby("planner.kind")["outcome"].value_counts()  # doctest: +SKIP
         >>> print(done.report(figures=False).text)  # doctest: +SKIP
     """

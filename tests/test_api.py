@@ -133,3 +133,17 @@ def test_a_batch_without_a_folder_runs_in_a_temporary_one(tmp_path):
 
     gc.collect()
     assert not folder.exists()  # the temporary folder went with its result
+
+
+def test_the_docstring_examples(tmp_path, monkeypatch):
+    """The examples of every entry point's docstring run and give what they show (the long
+    ones, a batch and a fleet, are marked to be skipped: examples/ runs those)."""
+    import doctest
+
+    import rdv_sumo.api
+
+    monkeypatch.chdir(tmp_path)  # the examples that save write here
+    failed, tried = doctest.testmod(rdv_sumo.api, optionflags=doctest.ELLIPSIS)
+    assert failed == 0 and tried >= 15
+    assert (tmp_path / "map.png").is_file()
+    assert (tmp_path / "out" / "paper_low_risk" / "summary.json").is_file()
