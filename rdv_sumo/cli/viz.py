@@ -31,17 +31,18 @@ def cmd_animate(args: argparse.Namespace) -> int:
     else:
         run = RunData.load(args.run_dir)
         frames = len(run.log)
-    bar = progress_bar(frames, "frame", not args.no_progress, mininterval=0.5, desc="animate")
+    bars: list[Any] = []  # made at the first frame: a video refused (its name, --fps) shows none
+
+    def progress(done: int, total: int) -> None:
+        if not bars:
+            bars.append(progress_bar(total, "frame", not args.no_progress, desc="animate"))
+        bars[0].update(done - bars[0].n)
+
     try:
-        animate(
-            run,
-            out,
-            fps=args.fps,
-            net_file=args.net,
-            progress=lambda done, total: bar.update(done - bar.n),
-        )
+        animate(run, out, fps=args.fps, net_file=args.net, progress=progress)
     finally:
-        bar.close()
+        for bar in bars:
+            bar.close()
     print(
         f"animation  {out}: {frames / args.fps:.1f} s of video ({frames} frames at "
         f"{args.fps:g} fps), made in {time.perf_counter() - start:.1f} s wall time"
