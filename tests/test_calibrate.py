@@ -115,8 +115,9 @@ def test_calibrate_flies_fresh_seeds_and_writes_its_files(tmp_path, capsys):
         )
         == 0
     )
-    last = capsys.readouterr().out.strip().splitlines()[-1]
-    report = json.loads(last)
+    *_, line, last = capsys.readouterr().out.strip().splitlines()
+    report = json.loads(line)  # the scores as one line of JSON, before the files written
+    assert last.startswith("written    ") and str(out / "calibration" / "pit.png") in last
     assert report["runs"] == 2 and report["at_decision"]["forecasts"] == 2
     for name in ("calibration.json", "reliability.png", "pit.png"):
         assert (out / "calibration" / name).is_file()

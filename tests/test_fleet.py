@@ -114,7 +114,7 @@ def test_every_fleet_mission_has_a_run_folder_that_calibrate_reads(fleet_run, ca
     assert Path(flown["resolved"]["network_file"]).is_file()
     capsys.readouterr()
     assert main(["calibrate", str(out), "--no-figures", "--out", str(out.parent / "cal")]) == 0
-    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-2])
     assert 1 <= report["runs"] <= len(folders)
     assert report["all_plans"]["forecasts"] >= report["runs"]
 

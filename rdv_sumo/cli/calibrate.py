@@ -55,9 +55,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             + result.shape_toml()
         )
     print(result.text)
-    print(f"written    {', '.join(str(p) for p in result.files)}")
-    # the scores as one line of JSON, last, for scripts
+    # the scores as one line of JSON, for scripts; then what was written, and where
     print(json.dumps(jsonable(result.report), sort_keys=True, separators=(",", ":")))
+    print(f"written    {', '.join(str(p) for p in result.files)}")
     return 0
 
 
