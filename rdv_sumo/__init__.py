@@ -4,13 +4,14 @@ The Python API (`rdv_sumo.api`; the command line `rdv-sumo` calls the same funct
 
     import rdv_sumo as rs
 
-    scenario = rs.load_scenario("paper_high_risk", **{"planner.kind": "robust"})
+    scenario = rs.load_scenario("paper_high_risk", **{"risk.max_risk_J": 600.0})
     result = rs.run(scenario, seed=1)        # in memory; result.save("out/run") writes it
     result.summary["outcome"], result.log.tail()
     result.plot_map()
 
     rs.batch("example", workers=2).report().text    # a sweep and its report
-    rs.run_fleet("berlin_fleet", **{"fleet.duration_s": 60.0}).summary
+    small = {"fleet.cars": 40, "fleet.duration_s": 60.0, "fleet.order_rate_per_h": 300.0}
+    rs.run_fleet("berlin_fleet", **small).summary        # a short fleet run
 
 Finding things: `rs.scenarios()` and `rs.sweeps()` (the shipped ones, by name).  The config
 classes (`Scenario`, `PlannerConfig`, `UASConfig`, ...) are the validated tables of a scenario

@@ -2,15 +2,17 @@
 
     import rdv_sumo as rs
 
-    scenario = rs.load_scenario("paper_high_risk", **{"planner.kind": "robust"})
-    result = rs.run(scenario, seed=3)
+    scenario = rs.load_scenario("paper_high_risk", **{"risk.max_risk_J": 600.0})
+    result = rs.run(scenario, seed=1)
     result.summary["outcome"], result.log["energy_J"].min()
     result.plot_map()
 
 Every function here is what the matching `rdv-sumo` command calls; the command line only adds
-its defaults for where files go and its printed lines.  Nothing is written to disk unless a
-function is given a folder (`out=...`) or a result is saved (`.save(folder)`); `rs.batch` and
-`rs.calibrate` fly their missions in a temporary folder when given none.
+its defaults for where files go and its printed lines.  `run`, `run_fleet` and `calibrate`
+write nothing unless given a folder (`out=...`) or until a result is saved (`.save(folder)`);
+`batch` and `calibrate` fly their missions in a temporary folder when given none.  `report`
+and `history` exist to write files (the report into the batch folder, the profile where the
+scenario's missions look for it).
 
 Errors a user can fix raise `rdv_sumo.UserError` (a ValueError) whose message names the
 problem and the fix.
