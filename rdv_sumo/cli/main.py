@@ -53,20 +53,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 2 if result.outcome == "error" else 0
 
 
-def _listing(items: dict[str, Path], describe: object) -> None:
-    """One line per shipped file: its name, its description and where it is."""
+def _listing(items: dict[str, Path]) -> None:
+    """One line per shipped file: its name, its `description` line and where it is."""
     width = max((len(n) for n in items), default=0) + 2
     for name, path in items.items():
-        print(f"{name:{width}s}{describe(path)}  ({path})")  # type: ignore[operator]
+        print(f"{name:{width}s}{scenario_description(path)}  ({path})")
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
-    _listing(shipped_scenarios(), scenario_description)
+    _listing(shipped_scenarios())
     return 0
 
 
 def cmd_sweeps(args: argparse.Namespace) -> int:
-    _listing(shipped_sweeps(), scenario_description)  # a sweep's description line, the same key
+    _listing(shipped_sweeps())  # a sweep file has a `description` line too
     return 0
 
 
