@@ -90,8 +90,10 @@ def test_a_forecast_past_the_end_of_the_log_is_not_scored():
 def test_no_runs_is_a_clear_error(tmp_path):
     with pytest.raises(CalibrationError, match="not a folder"):
         list(read_runs(tmp_path / "nowhere"))
-    with pytest.raises(CalibrationError, match="no scoreable plan"):
+    with pytest.raises(CalibrationError, match="no run folder .* at or below"):
         collect(read_runs(tmp_path))
+    with pytest.raises(CalibrationError, match="no scoreable plan"):
+        collect([])
 
 
 @pytest.mark.sumo
@@ -113,8 +115,9 @@ def test_calibrate_flies_fresh_seeds_and_writes_its_files(tmp_path, capsys):
         )
         == 0
     )
-    last = capsys.readouterr().out.strip().splitlines()[-1]
-    report = json.loads(last)
+    *_, line, last = capsys.readouterr().out.strip().splitlines()
+    report = json.loads(line)  # the scores as one line of JSON, before the files written
+    assert last.startswith("written    ") and str(out / "calibration" / "pit.png") in last
     assert report["runs"] == 2 and report["at_decision"]["forecasts"] == 2
     for name in ("calibration.json", "reliability.png", "pit.png"):
         assert (out / "calibration" / name).is_file()
