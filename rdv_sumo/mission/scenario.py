@@ -387,10 +387,11 @@ def read_scenario(path: str | FsPath) -> dict[str, Any]:
 
 
 def scenario_description(path: FsPath) -> str:
-    """The `description` line of a scenario file ('' when it has none or cannot be read)."""
+    """The `description` line of a scenario or sweep file itself, not of its base ('' when it
+    has none or cannot be read)."""
     try:
-        return str(read_scenario(path).get("description", ""))
-    except ScenarioError:
+        return str(tomllib.loads(FsPath(path).read_text(encoding="utf-8")).get("description", ""))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return ""
 
 
