@@ -494,6 +494,15 @@ def compose_route_profile(
     return ComposedRoute(t_arr, theta_arr, profile, sources, clock_offset_s)
 
 
+def profile_route(profile: HistoricalProfile, depart_theta_m: float, end_m: float) -> ComposedRoute:
+    """Any profile (the speed-limit walk) as the θ(t) of a car driving it from
+    `depart_theta_m` to `end_m`, to score beside a composed one."""
+    theta, v = _theta_of_profile(profile, depart_theta_m, end_m)
+    dt = 2.0 * np.diff(theta) / np.maximum(v[1:] + v[:-1], 1e-9)
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    return ComposedRoute(t, np.minimum(theta, end_m), profile, {})
+
+
 def _start_up_times(
     distance_m: np.ndarray, v_cell: float, *, depart_speed_mps: float, accel_mps2: float
 ) -> np.ndarray:

@@ -216,16 +216,13 @@ class SumoWorld:
         × the population's mean speed factor."""
         geometry = self.geometry if geometry is None else geometry
         factors = np.array([d.speed_factor for d in self.drivers])
-        first = geometry.edge_spans[0]
-        scale = (first.theta_end_m - first.theta_start_m) / max(first.lane_length_m, 1e-9)
-        depart_theta = first.theta_start_m + (_VEHICLE_LENGTH_M + _POSITION_EPS_M) * scale
         return walk_profile(
             geometry,
             float(factors.mean()),
             float(factors.std()),
             self.config.drivers.accel_mps2,
             self.config.drivers.decel_mps2,
-            depart_theta,
+            depart_theta_m(geometry),
             self.config.target.depart_speed_mps,
             clock_offset_s=self.time_step_s,
         )
@@ -537,6 +534,13 @@ class SumoWorld:
         self._time_s = float(self._sim.simulation.getTime())
         assert self._car is not None
         return self._car.observe(self._sim, self._time_s)
+
+
+def depart_theta_m(geometry: RouteGeometry) -> float:
+    """θ of a car's front when SUMO inserts it on the route ("base": its back at the start)."""
+    first = geometry.edge_spans[0]
+    scale = (first.theta_end_m - first.theta_start_m) / max(first.lane_length_m, 1e-9)
+    return first.theta_start_m + (_VEHICLE_LENGTH_M + _POSITION_EPS_M) * scale
 
 
 def _check_seed(seed: int) -> int:
