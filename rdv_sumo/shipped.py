@@ -37,8 +37,10 @@ def is_shipped(path: str | os.PathLike) -> bool:
 
 
 def cache_dir(kind: str = "") -> Path:
-    """The user cache, `$RDV_SUMO_CACHE` or `~/.cache/rdv-sumo` (with `/kind` when given)."""
-    root = Path(os.environ.get("RDV_SUMO_CACHE") or Path.home() / ".cache" / "rdv-sumo")
+    """The user cache, `$RDV_SUMO_CACHE`, else `$XDG_CACHE_HOME/rdv-sumo`, else
+    `~/.cache/rdv-sumo` (with `/kind` when given)."""
+    xdg = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    root = Path(os.environ.get("RDV_SUMO_CACHE") or Path(xdg) / "rdv-sumo")
     return root.expanduser() / kind if kind else root.expanduser()
 
 

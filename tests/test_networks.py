@@ -81,9 +81,12 @@ def test_a_users_own_network_file(tmp_path: pathlib.Path) -> None:
     assert resolve_network(str(plain)) == plain.resolve()
 
 
-def test_default_cache_directory(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_default_cache_directory(monkeypatch: pytest.MonkeyPatch, tmp_path: pathlib.Path) -> None:
     monkeypatch.delenv("RDV_SUMO_CACHE", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
     assert networks.cache_dir() == pathlib.Path.home() / ".cache" / "rdv-sumo" / "networks"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert networks.cache_dir() == tmp_path / "rdv-sumo" / "networks"
 
 
 @pytest.mark.sumo

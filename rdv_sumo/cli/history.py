@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import pathlib
@@ -109,7 +110,62 @@ def cmd_network_spread(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_network_table(args: argparse.Namespace) -> int:
+    """Make the network speed table of the scenario's traffic (into the user cache, or --out),
+    then validate composed profiles on probes along held-out routes."""
+    from rdv_sumo.history.network_make import summary_line, validate_table, validation_summary
+    from rdv_sumo.mission.build import make_world
+    from rdv_sumo.mission.network_profiles import make_and_write_table, table_request
+
+    scenario = load_scenario(resolve_scenario_path(args.scenario))
+    if scenario.world != "sumo":
+        raise ScenarioError(
+            f"{scenario.source}: a network table is measured in SUMO traffic; it needs "
+            f"world = 'sumo', not {scenario.world!r}"
+        )
+    if args.runs is not None:
+        if args.runs < 1:
+            raise ScenarioError(f"--runs must be at least 1, got {args.runs}")
+        scenario = dataclasses.replace(
+            scenario, history=dataclasses.replace(scenario.history, runs=args.runs)
+        )
+    if args.validate_routes < 0:
+        raise ScenarioError(f"--validate-routes must not be negative, got {args.validate_routes}")
+    start = time.perf_counter()
+    world = make_world(scenario, scenario.seed)
+    try:
+        request = table_request(scenario, world)
+        table, path = make_and_write_table(
+            scenario,
+            world,
+            pathlib.Path(args.out) if args.out else None,
+            workers=args.workers or 1,
+            progress=not args.no_progress,
+        )
+    finally:
+        world.close()
+    made_s = time.perf_counter() - start
+    meta = table.meta
+    frame = table.frame
+    print(
+        f"table      {meta['network']}: {len(frame)} bins ({meta['bin_m']:g} m × "
+        f"{len(meta['time_bins_s'])} time bins) on {frame['edge'].nunique()} edges from "
+        f"{int(frame['count'].sum())} samples of {meta['runs']} runs, SUMO "
+        f"{meta['sumo_version']}"
+    )
+    print(f"file       {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    if args.validate_routes:
+        results = validate_table(request, table, routes=args.validate_routes)
+        print(summary_line(validation_summary(results)))
+    print(f"time       {made_s:.1f} s to make, {time.perf_counter() - start:.1f} s in all")
+    return 0
+
+
 def cmd_history(args: argparse.Namespace) -> int:
+    if args.network_table:
+        return cmd_network_table(args)
+    if args.runs is None:
+        args.runs = DEFAULT_RUNS
     if args.network_spread:
         return cmd_network_spread(args)
     scenario = load_scenario(resolve_scenario_path(args.scenario))
@@ -160,8 +216,9 @@ def add_cli(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--runs",
         type=int,
-        default=DEFAULT_RUNS,
-        help=f"SUMO runs, each with its own seed and departure time (default {DEFAULT_RUNS})",
+        default=None,
+        help=f"SUMO runs, each with its own seed and departure time (default {DEFAULT_RUNS}; "
+        "with --network-table the scenario's [history] runs)",
     )
     p.add_argument(
         "--seed",
@@ -206,6 +263,19 @@ def add_cli(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--routes", type=int, default=20, help="routes for --network-spread (default 20)"
+    )
+    p.add_argument(
+        "--network-table",
+        action="store_true",
+        help="instead: measure the speed of every car edge of the scenario's network in its "
+        "traffic (by position bin and time-of-day bin) into the user cache (or --out), as "
+        "[history] kind = 'network' uses it, and validate it on held-out routes",
+    )
+    p.add_argument(
+        "--validate-routes",
+        type=int,
+        default=8,
+        help="held-out routes driven by probes to validate --network-table (default 8; 0: none)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_history)

@@ -23,6 +23,7 @@ from rdv_sumo.core.spread import NoiseScale, ProcessSpread
 from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.loop import Mission, MissionResult
+from rdv_sumo.mission.network_profiles import network_profile_for_mission
 from rdv_sumo.mission.profiles import (
     prior_for_mission,
     profile_for_mission,
@@ -85,6 +86,8 @@ def load_profile(scenario: Scenario, world: World) -> HistoricalProfile:
         return LinearDecayProfile(h.initial_speed_mps, h.decay_time_s)
     if h.kind == "speed_limits":
         return world.default_profile()
+    if h.kind == "network":
+        return network_profile_for_mission(scenario, world)
     return profile_for_mission(scenario, world)
 
 

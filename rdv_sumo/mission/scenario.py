@@ -24,6 +24,7 @@ from rdv_sumo.core.regression import RegressionConfig
 from rdv_sumo.core.risk import RiskConfig
 from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.errors import UserError
+from rdv_sumo.history.network import check_time_bins
 from rdv_sumo.mission.loop import MissionConfig
 from rdv_sumo.shipped import shipped_scenarios
 from rdv_sumo.worlds.registry import WORLDS
@@ -36,21 +37,37 @@ class ScenarioError(UserError):
 @dataclass(frozen=True)
 class HistoryConfig:
     """Where θ̇_h(t) comes from: `linear_decay` (the paper's v₀(1 − t/T)), `speed_limits`
-    (the SUMO route's limits), or `file` (a Parquet profile made by `rdv-sumo history`)."""
+    (the SUMO route's limits), `file` (a Parquet profile made by `rdv-sumo history`) or
+    `network` (composed for the route from the network's speed table, docs/history.md: its
+    time bins `time_bins_s`, bin starts in SUMO time, default the demand's periods, and its
+    SUMO `runs`; `file` optionally names the table)."""
 
-    kind: Literal["linear_decay", "speed_limits", "file"] = "linear_decay"
+    kind: Literal["linear_decay", "speed_limits", "file", "network"] = "linear_decay"
     initial_speed_mps: float = 10.0
     decay_time_s: float = 200.0
     file: str = ""
     make_if_missing: bool = False
+    time_bins_s: tuple[float, ...] = ()
+    runs: int = 4
 
-    __optional__ = ("initial_speed_mps", "decay_time_s", "file", "make_if_missing")
+    __optional__ = (
+        "initial_speed_mps",
+        "decay_time_s",
+        "file",
+        "make_if_missing",
+        "time_bins_s",
+        "runs",
+    )
 
     def __post_init__(self) -> None:
         if self.kind == "linear_decay" and (self.initial_speed_mps <= 0 or self.decay_time_s <= 0):
             raise ValueError("initial_speed_mps and decay_time_s must be positive")
         if self.kind == "file" and not self.file:
             raise ValueError("kind = 'file' needs file = 'path/to/profile.parquet'")
+        if self.runs < 1:
+            raise ValueError(f"runs must be at least 1, got {self.runs}")
+        if self.time_bins_s:
+            check_time_bins(self.time_bins_s)
 
 
 @dataclass(frozen=True)
@@ -338,9 +355,10 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
             f"{where} [uas]: lon/lat positions need a geo-referenced world "
             f"(a SUMO network); use start_m/landing_m/abort_m on {world!r}"
         )
-    if configs["history"].kind == "speed_limits" and not entry.route_speed_limits:
+    kind = configs["history"].kind
+    if kind in ("speed_limits", "network") and not entry.route_speed_limits:
         raise ScenarioError(
-            f"{where} [history]: kind 'speed_limits' needs a world with speed "
+            f"{where} [history]: kind {kind!r} needs a world with speed "
             f"limits (world = 'sumo'), not {world!r}"
         )
     return Scenario(

@@ -96,7 +96,7 @@ def network_description(name: str) -> str:
 
 
 def cache_dir() -> pathlib.Path:
-    """Where generated networks are kept: $RDV_SUMO_CACHE/networks or ~/.cache/rdv-sumo/networks."""
+    """Where generated networks are kept: the user cache's networks/ (`rdv_sumo.shipped.cache_dir`)."""
     return shipped_cache_dir("networks")
 
 
