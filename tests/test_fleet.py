@@ -287,3 +287,23 @@ def test_a_fleet_folder_animates_and_exports(fleet_run, tmp_path, capsys):
         if f["properties"]["kind"] in ("uas", "car"):
             assert np.all(np.diff([c[3] for c in coords]) > 0)
     assert "frames" in capsys.readouterr().out
+
+
+@pytest.mark.sumo
+def test_fleet_cars_predict_from_the_network_table(tmp_path):
+    """`[history] kind = "network"`: every car's profile is composed from the shipped Berlin
+    table (made from this traffic), slower than its speed-limit walk, and the fleet delivers."""
+    fs = load_fleet_scenario(_small_file(tmp_path), {"history.kind": "network"})
+    fs = with_fleet(fs, duration_s=20.0, drain_s=60.0)
+    seen: dict[str, tuple] = {}
+
+    def compare(run: FleetRun) -> None:
+        for car_id, model in run.models.models.items():
+            if car_id not in seen:
+                seen[car_id] = (model.profile, run.world.default_profile(car_id))
+
+    result = FleetRun(fs, 3, on_step=compare).run()
+    assert len(seen) >= 5
+    for composed, limits in seen.values():
+        assert composed.t_s[-1] > limits.t_s[-1]  # the lights and the traffic cost time
+    assert any(math.isfinite(o.drop_time_s) for o in result.orders)

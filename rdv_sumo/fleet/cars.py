@@ -14,6 +14,7 @@ from rdv_sumo.core.planner import RendezvousPlanner
 from rdv_sumo.core.profile import HistoricalProfile
 from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.core.uas import UASConfig
+from rdv_sumo.history.network import NetworkTable
 from rdv_sumo.mission.belief import CarBelief
 from rdv_sumo.mission.build import (
     make_mission_psi,
@@ -21,6 +22,7 @@ from rdv_sumo.mission.build import (
     make_planner,
     make_regression,
 )
+from rdv_sumo.mission.network_profiles import compose_for_world, table_for_mission
 from rdv_sumo.mission.profiles import shape_for_mission
 from rdv_sumo.mission.scenario import Scenario
 from rdv_sumo.worlds.base import Observation
@@ -75,6 +77,7 @@ class CarModels:
         self.spread = spread
         self.models: dict[str, CarModel] = {}
         self._profiles: dict[int, HistoricalProfile] = {}
+        self._table: NetworkTable | None = None  # [history] kind = "network": read once
         self._planners: dict[int, RendezvousPlanner] = {}  # route index → its planner
         self._by_shape: dict[tuple[int, int], RendezvousPlanner] = {}  # table sizes → built
         self.build_times_s: list[float] = []
@@ -99,12 +102,28 @@ class CarModels:
         car = self.world.cars[car_id]
         profile = self._profiles.get(car.route_index)
         if profile is None:
-            profile = self.world.default_profile(car_id)
+            profile = self._route_profile(car_id)
             self._profiles[car.route_index] = profile
         regression = make_regression(self.scenario, self.world.base, profile)
         learns = self.scenario.planner.variant.learns
         belief = CarBelief(car.path, regression, profile, learns, make_noise_scale(self.scenario))
         return CarModel(car, belief, profile)
+
+    def _route_profile(self, car_id: str) -> HistoricalProfile:
+        """θ̇_h of the car's route: its speed limits, or (`[history] kind = "network"`)
+        composed from the network table for the time bins of now, when the route's first car
+        is seen (a route's profile, like its planner, is made once)."""
+        if self.scenario.history.kind != "network":
+            return self.world.default_profile(car_id)
+        if self._table is None:
+            self._table, _ = table_for_mission(self.scenario, self.world.base)
+        return compose_for_world(
+            self.scenario,
+            self.world.base,
+            self._table,
+            self.world.cars[car_id].geometry,
+            depart_time_s=self.world.time_s,
+        )
 
     def planner(self, car_id: str, uas: UASConfig) -> RendezvousPlanner:
         """A warm-startable planner for a drone (`uas`) on this car's route: the route's

@@ -171,10 +171,11 @@ def parse_fleet_scenario(data: dict[str, Any], source: str) -> FleetScenario:
     scenario = parse_scenario(data, source)
     if scenario.world != "sumo":
         raise ScenarioError(f"{source}: a fleet runs on world = 'sumo', not {scenario.world!r}")
-    if scenario.history.kind != "speed_limits":
+    if scenario.history.kind not in ("speed_limits", "network"):
         raise ScenarioError(
             f"{source} [history]: a fleet's cars drive routes drawn by seed, so kind must be "
-            f"'speed_limits' (the route's own limits), not {scenario.history.kind!r}"
+            "'speed_limits' (the route's own limits) or 'network' (composed from the "
+            f"network's speed table), not {scenario.history.kind!r}"
         )
     reg = scenario.regression
     if reg.prior_source == "history" or (reg.model == "calibrated" and reg.spread == "profile"):
