@@ -89,7 +89,8 @@ def test_constant_speed_table_drives_theta_equal_v_t() -> None:
     t = np.array([0.0, 3.0, 17.5, 40.0])
     np.testing.assert_allclose(composed.theta_at(t), 5.1 + 10.0 * t, atol=1e-9)
     assert composed.travel_time_s == pytest.approx((route.length_m - 5.1) / 10.0, abs=1e-9)
-    assert composed.sources == {"cell": len(route_cells(route, BIN_M)), "edge": 0, "limits": 0}
+    n_cells = len(route_cells(route, BIN_M))
+    assert composed.sources == {"movement": 0, "cell": n_cells, "edge": 0, "limits": 0}
     np.testing.assert_allclose(composed.profile.mean(np.arange(0.0, 40.0)), 10.0, atol=1e-9)
 
 
@@ -124,7 +125,7 @@ def test_fallbacks_the_edge_mean_then_the_speed_limit_walk() -> None:
     e0_mean = (900 * 10.0 + 5 * 4.0) / 905
     expected = 180.0 / 10.0 + 20.0 / e0_mean + 10.0 / 10.0 + 150.0 / 10.0 + 10.0 / 10.0 + 95.0 / 5.0
     assert composed.travel_time_s == pytest.approx(expected, abs=1e-9)
-    assert composed.sources == {"cell": 9 + 2 + 8, "edge": 1, "limits": 5}
+    assert composed.sources == {"movement": 0, "cell": 9 + 2 + 8, "edge": 1, "limits": 5}
 
 
 def test_the_time_bin_is_the_one_the_car_is_in_when_it_gets_there() -> None:
@@ -226,3 +227,27 @@ def test_table_round_trip_and_a_foreign_file(tmp_path: pathlib.Path) -> None:
     pd.DataFrame({"x": [1]}).to_parquet(tmp_path / "other.parquet")
     with pytest.raises(NetworkTableError, match="--network-table"):
         read_table(tmp_path / "other.parquet")
+
+
+def test_the_routes_own_movement_comes_first() -> None:
+    """Cars on e0 turning to e1 queue in e0's last bin; the pooled bin is faster (the through
+    traffic), and the route, which turns to e1, reads its movement's rows where they have
+    enough samples."""
+    route = make_route()
+    table = table_of(lambda *_: 10.0, route)
+    turning = pd.DataFrame(
+        {
+            "edge": ["e0>e1", "e0>e1", "e1>e2"],
+            "bin": [9, 8, 0],
+            "time_bin": [0, 0, 0],
+            "count": [50, 50, 10],
+            "mean_mps": [2.0, 5.0, 1.0],
+            "std_mps": [0.5, 0.5, 0.5],
+        }
+    )
+    table = NetworkTable(pd.concat([table.frame, turning], ignore_index=True), table.meta)
+    composed = compose(route, table, depart_theta_m=0.0)
+    # e1>e2 has too few samples: e1's bin 0 is the pooled 10 m/s
+    expected = (route.length_m - 40.0) / 10.0 + 20.0 / 2.0 + 20.0 / 5.0
+    assert composed.travel_time_s == pytest.approx(expected, abs=1e-9)
+    assert composed.sources["movement"] == 2

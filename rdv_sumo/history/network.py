@@ -5,7 +5,9 @@ Pure numpy/pandas (no SUMO): the SUMO side (`rdv_sumo.history.network_make`) fee
 The table.  Per (edge, position bin, time-of-day bin): the number of samples, their mean speed
 and its spread (population standard deviation, ddof = 0, so that partial tables merge exactly).
 A *sample* is one vehicle in one SUMO step: its edge (internal junction edges included), its
-position along the lane (m, SUMO lane-length units) and its speed (m/s).  Position bins are
+position along the lane (m, SUMO lane-length units) and its speed (m/s).  On a normal edge it
+counts twice: for the edge, and for the edge's *movement* towards the vehicle's next route
+edge, whose rows are named `movement_id(edge, next_edge)` ("edge>next").  Position bins are
 [j·bin_m, (j + 1)·bin_m) along the edge, the last one running to the edge's end; time bins are
 [time_bins_s[i], time_bins_s[i + 1]) of SUMO time, the last one open.  Because every vehicle is
 sampled once per step, the samples in a bin weigh each car by the time it spent there, so the
@@ -16,12 +18,14 @@ Composing a route's profile (`compose_route_profile`).  The route is walked cell
 the car's departure θ: a cell is the part of a route edge that one position bin covers (θ =
 θ_start + lane position · scale, scale = edge span / lane length, as `RouteTracker` locates the
 car), or the junction between two edges (all its internal edges pooled).  Each cell's speed is,
-in order of preference:
+in order of preference, each when it has at least `min_samples` samples in the time bin the car
+is in when it gets there (departure time + time driven so far):
 
-1. the cell's own mean, when it has at least `min_samples` samples in the time bin the car is
-   in when it gets there (departure time + time driven so far);
-2. the edge's own mean over all its bins in that time bin, when that has `min_samples`;
-3. the speed-limit walk the world computes (`SumoWorld.default_profile`) at the cell's middle.
+1. the bin's mean over the cars whose route goes on to the same next edge as the route's (the
+   *movement*: a left-turn queue is not the through lanes' flow);
+2. the bin's mean over all cars (for a junction: its internal edges pooled);
+3. the edge's own mean over all its bins;
+4. the speed-limit walk the world computes (`SumoWorld.default_profile`) at the cell's middle.
 
 Speeds are floored at `MIN_SPEED_MPS` (a cell every car stood still in still has to be left),
 and capped by acceleration from the departure speed, √(v₀² + 2a(θ − θ₀)), as the car starts
@@ -51,7 +55,7 @@ from rdv_sumo.errors import UserError
 from rdv_sumo.outputs import atomic_path
 
 FORMAT = "rdv_sumo.network_history/1"
-MODEL_VERSION = 1
+MODEL_VERSION = 2
 """Bumped whenever what a table holds or how it is measured changes: it is part of the cache key."""
 
 METADATA_KEY = b"rdv_sumo.network_history"
@@ -346,15 +350,23 @@ class Cell:
     edges: tuple[str, ...]
     bin: int | None  # None: the edges pooled (a junction)
     scale: float
+    movement: str | None = None  # the edge's rows of the cars turning where the route turns
+
+
+def movement_id(edge: str, next_edge: str) -> str:
+    """The table's `edge` of the cars on `edge` whose route goes on to `next_edge`."""
+    return f"{edge}>{next_edge}"
 
 
 def route_cells(route: RouteLike, bin_m: float) -> list[Cell]:
     """The route's cells in driving order (see the module docstring)."""
     cells = []
-    for k, span in enumerate(route.edge_spans):
+    spans = route.edge_spans
+    for k, span in enumerate(spans):
         length = max(span.lane_length_m, 1e-9)
         scale = (span.theta_end_m - span.theta_start_m) / length
         bins = max(1, math.ceil(length / bin_m - 1e-9))
+        turn = movement_id(span.edge_id, spans[k + 1].edge_id) if k + 1 < len(spans) else None
         for j in range(bins):
             lo, hi = j * bin_m, min((j + 1) * bin_m, length)
             cells.append(
@@ -364,6 +376,7 @@ def route_cells(route: RouteLike, bin_m: float) -> list[Cell]:
                     (span.edge_id,),
                     j,
                     scale,
+                    turn,
                 )
             )
         if k < len(route.junction_spans):
@@ -385,7 +398,7 @@ def route_cells(route: RouteLike, bin_m: float) -> list[Cell]:
 class ComposedRoute:
     """A route's composed history: θ(t) through the nodes (t since departure, s; θ, m), exact
     for the speeds used, the profile sampled from it, and how many cells each rule supplied
-    (`sources`: cell, edge, limits)."""
+    (`sources`: movement, cell, edge, limits)."""
 
     t_nodes_s: np.ndarray
     theta_nodes_m: np.ndarray
@@ -448,16 +461,20 @@ def compose_route_profile(
     fb_std = _fallback_std(fallback, fb_theta, fb_speed)
     cells = [c for c in route_cells(route, table.bin_m) if c.theta_end_m > depart_theta_m]
     t_nodes, theta_nodes, std_nodes = [0.0], [float(depart_theta_m)], []
-    sources = {"cell": 0, "edge": 0, "limits": 0}
+    sources = {"movement": 0, "cell": 0, "edge": 0, "limits": 0}
     t = 0.0
     for cell in cells:
         tb = int(time_bin_index(table.time_bins_s, depart_time_s + t))
         # a junction's cell is its internal edges pooled: the cell's own data, no edge rule
-        if cell.bin is None:
-            n, mean, std = table.edges(cell.edges, tb)
-        else:
-            n, mean, std = table.cell(cell.edges[0], cell.bin, tb)
-        source = "cell"
+        n, source = 0, "movement"
+        if cell.movement is not None:
+            n, mean, std = table.cell(cell.movement, cell.bin, tb)
+        if n < min_samples:
+            source = "cell"
+            if cell.bin is None:
+                n, mean, std = table.edges(cell.edges, tb)
+            else:
+                n, mean, std = table.cell(cell.edges[0], cell.bin, tb)
         if n < min_samples and cell.bin is not None:
             n, mean, std = table.edges(cell.edges, tb)
             source = "edge"

@@ -52,6 +52,7 @@ from rdv_sumo.history.network import (
     check_time_bins,
     compose_route_profile,
     merge_frames,
+    movement_id,
     profile_route,
     read_table,
     write_table,
@@ -160,38 +161,73 @@ def measure_run(request: TableRequest, run_seed: int) -> pd.DataFrame:
 
     start_s, end_s = record_window(request)
     config = dataclasses.replace(request.sumo, warmup_s=start_s)
-    subs = (
+    road, pos, speed, route_index = (
         libsumo.constants.VAR_ROAD_ID,
         libsumo.constants.VAR_LANEPOSITION,
         libsumo.constants.VAR_SPEED,
+        libsumo.constants.VAR_ROUTE_INDEX,
     )
+    subs = (road, pos, speed, route_index)
     with SumoWorld(
         config, run_seed, request.time_step_s, _NOISE, route_edges=request.route_edges
     ) as world:
         sim = world.start()
         try:
             edges = list(sim.edge.getIDList())
-            lengths = [sim.lane.getLength(f"{e}_0") for e in edges]
+            lengths = {e: sim.lane.getLength(f"{e}_0") for e in edges}
+            # every normal edge's movements: to each edge it connects to
+            moves = {
+                (e.getID(), n.getID()): movement_id(e.getID(), n.getID())
+                for e in world.network.net.getEdges()
+                for n in e.getOutgoing()
+                if e.getID() in lengths
+            }
+            names = edges + list(moves.values())
             acc = SpeedAccumulator(
-                edges, lengths, bin_m=request.bin_m, time_bins_s=request.time_bins_s
+                names,
+                [lengths[e] for e in edges] + [lengths[e] for e, _ in moves],
+                bin_m=request.bin_m,
+                time_bins_s=request.time_bins_s,
             )
-            for vid in sim.vehicle.getIDList():  # on the road at the end of the warm-up
-                sim.vehicle.subscribe(vid, subs)
             index = acc.index
+            # the move index of each vehicle's route position (its route is fixed: no rerouting)
+            turns: dict[str, tuple[int, ...]] = {}
+
+            def follow(vid: str) -> None:
+                route = sim.vehicle.getRoute(vid)
+                turns[vid] = tuple(
+                    index.get(moves.get((a, b), ""), -1) for a, b in zip(route, route[1:])
+                ) + (-1,)
+                sim.vehicle.subscribe(vid, subs)
+
+            for vid in sim.vehicle.getIDList():  # on the road at the end of the warm-up
+                follow(vid)
             while sim.simulation.getTime() < end_s - 1e-9:
                 now = float(sim.simulation.getTime())
                 results = sim.vehicle.getAllSubscriptionResults()
                 if results:
-                    rows = list(results.values())
-                    acc.add(
-                        np.fromiter((index[r[subs[0]]] for r in rows), np.int64, len(rows)),
-                        np.fromiter((r[subs[1]] for r in rows), float, len(rows)),
-                        np.fromiter((r[subs[2]] for r in rows), float, len(rows)),
-                        now,
+                    rows = list(results.items())
+                    n = len(rows)
+                    e = np.fromiter((index[r[road]] for _, r in rows), np.int64, n)
+                    p = np.fromiter((r[pos] for _, r in rows), float, n)
+                    v = np.fromiter((r[speed] for _, r in rows), float, n)
+                    acc.add(e, p, v, now)
+                    # on a junction the route index still names the edge before it: no move
+                    m = np.fromiter(
+                        (
+                            -1 if r[road].startswith(":") else turns[vid][r[route_index]]
+                            for vid, r in rows
+                        ),
+                        np.int64,
+                        n,
                     )
+                    on = m >= 0
+                    acc.add(m[on], p[on], v[on], now)
                 sim.simulationStep()
                 for vid in sim.simulation.getDepartedIDList():
-                    sim.vehicle.subscribe(vid, subs)
+                    follow(vid)
+                for vid in sim.simulation.getArrivedIDList():
+                    turns.pop(vid, None)
         except WorldError:
             raise
         except Exception as exc:  # libsumo TraCIException: SUMO itself failed
