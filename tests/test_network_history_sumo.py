@@ -259,3 +259,15 @@ def test_a_second_maker_waits_for_the_first(tmp_path, monkeypatch) -> None:
     table = make_table(request, folder, progress=False)
     thread.join()
     assert time.perf_counter() - start > 0.3 and table.meta["mark"] == 1
+
+
+def test_a_network_alone_takes_the_default_scenarios_traffic() -> None:
+    from rdv_sumo.cli.history import _table_scenario
+
+    scenario = _table_scenario("corridor")
+    default = load_scenario(REPO / "scenarios" / "berlin_adlershof.toml")
+    assert scenario.world_config.network == "corridor" and scenario.name == "corridor"
+    assert scenario.world_config.demand == default.world_config.demand
+    assert not scenario.world_config.target.has_origin
+    with pytest.raises(ScenarioError, match="neither a scenario file nor a shipped scenario"):
+        _table_scenario("no_such_map")

@@ -27,9 +27,17 @@ from rdv_sumo.mission.profiles import (
     network_spread_path,
     network_spread_requests,
 )
-from rdv_sumo.mission.scenario import ScenarioError, load_scenario, resolve_scenario_path
+from rdv_sumo.mission.scenario import (
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    parse_scenario,
+    read_toml,
+    resolve_scenario_path,
+)
 from rdv_sumo.outputs import atomic_path
 from rdv_sumo.viz.history import write_history_plot
+from rdv_sumo.worlds.sumo.networks import list_networks
 
 
 def _summary_lines(
@@ -110,6 +118,31 @@ def cmd_network_spread(args: argparse.Namespace) -> int:
     return 0
 
 
+def _table_scenario(name: str) -> Scenario:
+    """A scenario, or a network (a registry name or a .net.xml path) driven with the default
+    scenario's traffic (its demand, drivers and warm-up), routes of any length drawn by seed."""
+    try:
+        return load_scenario(resolve_scenario_path(name))
+    except ScenarioError:
+        if name not in list_networks() and not name.endswith((".net.xml", ".net.xml.gz")):
+            raise
+    data = read_toml(resolve_scenario_path(None))
+    data["name"] = pathlib.Path(name).name.split(".")[0]
+    data["sumo"]["network"] = name
+    target = data["sumo"].setdefault("target", {})
+    for key in (
+        "origin_edge",
+        "destination_edge",
+        "via_edges",
+        "origin_lonlat",
+        "destination_lonlat",
+    ):
+        target.pop(key, None)
+    # any route will do for the world (no car drives it) and for the validation probes
+    target.update(min_route_length_m=200.0, max_route_length_m=100000.0)
+    return parse_scenario(data, name)
+
+
 def cmd_network_table(args: argparse.Namespace) -> int:
     """Make the network speed table of the scenario's traffic (into the user cache, or --out),
     then validate composed profiles on probes along held-out routes."""
@@ -117,7 +150,7 @@ def cmd_network_table(args: argparse.Namespace) -> int:
     from rdv_sumo.mission.build import make_world
     from rdv_sumo.mission.network_profiles import make_and_write_table, table_request
 
-    scenario = load_scenario(resolve_scenario_path(args.scenario))
+    scenario = _table_scenario(args.scenario)
     if scenario.world != "sumo":
         raise ScenarioError(
             f"{scenario.source}: a network table is measured in SUMO traffic; it needs "
@@ -139,7 +172,7 @@ def cmd_network_table(args: argparse.Namespace) -> int:
             scenario,
             world,
             pathlib.Path(args.out) if args.out else None,
-            workers=args.workers or 1,
+            workers=default_workers(request.runs) if args.workers is None else args.workers,
             progress=not args.no_progress,
         )
     finally:
@@ -212,7 +245,12 @@ def add_cli(sub: argparse._SubParsersAction) -> None:
         "traces, as one Parquet file with a plot beside it (same name, .png).  Use "
         'it in a scenario with [history] kind = "file", file = "PATH".',
     )
-    p.add_argument("scenario", help="scenario TOML or shipped scenario name (world = 'sumo')")
+    p.add_argument(
+        "scenario",
+        help="scenario TOML or shipped scenario name (world = 'sumo'); with --network-table "
+        "also a network (registry name or .net.xml path), driven with the default scenario's "
+        "traffic",
+    )
     p.add_argument(
         "--runs",
         type=int,
