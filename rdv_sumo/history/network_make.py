@@ -367,13 +367,17 @@ def validate_table(
     *,
     routes: int = 8,
     probes_per_route: int = 2,
-    probe_spacing_s: float = 60.0,
+    depart_window_s: float = 600.0,
     runs: int = 1,
     max_trace_s: float = 900.0,
 ) -> pd.DataFrame:
     """Probe cars on `routes` held-out routes (drawn from the scenario's route length range),
     `probes_per_route` each per run, all routes in one SUMO run; one row per probe
-    (ProbeResult's fields)."""
+    (ProbeResult's fields).  Each probe departs at a seeded uniform time within
+    `depart_window_s` of the missions' departure (on the step grid, the window cut to the end of
+    the demand): fixed-time lights run the same programme in every run, so probes departing
+    together would meet every light at much the same phase, and their error would be that
+    phase's rather than the profile's."""
     from rdv_sumo.worlds.sumo.route import (
         RouteTracker,
         build_route_geometry,
@@ -393,9 +397,9 @@ def validate_table(
     seeds = run_seeds(_stream_seed(request.seed, _STREAM_VALIDATION), runs)
     out: list[ProbeResult] = []
     for run_seed in seeds:
-        start_s, _ = record_window(request)
-        end_s = start_s + (probes_per_route - 1) * probe_spacing_s + cfg.target.max_depart_wait_s
-        end_s += max_trace_s
+        start_s, demand_end_s = record_window(request)
+        window_s = max(0.0, min(depart_window_s, demand_end_s - start_s))
+        end_s = start_s + window_s + cfg.target.max_depart_wait_s + max_trace_s
         config = dataclasses.replace(cfg, warmup_s=start_s)
         with SumoWorld(
             config, run_seed, request.time_step_s, _NOISE, route_edges=request.route_edges
@@ -406,11 +410,13 @@ def validate_table(
             sim = world.start()
             drv_rng = np.random.default_rng([run_seed, _STREAM_PROBE_DRIVERS])
             probes: dict[str, int] = {}
+            step = request.time_step_s
             for r, edges in enumerate(drawn):
                 for k in range(probes_per_route):
                     vid = f"rdv_vprobe_{r}_{k}"
                     driver = world.drivers[int(drv_rng.integers(len(world.drivers)))]
-                    depart = start_s + k * probe_spacing_s + r * request.time_step_s
+                    offset = math.floor(drv_rng.uniform(0.0, window_s) / step) * step
+                    depart = round(start_s + step + offset, 3)  # after the start-up's step
                     world.add_car(vid, driver.type_id, depart=f"{depart:.3f}", route_edges=edges)
                     probes[vid] = r
             active: dict[str, tuple[RouteTracker, float, list, list]] = {}
