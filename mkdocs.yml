@@ -10,6 +10,7 @@ nav:
   - Risk and calibration: risk-and-calibration.md
   - Fleets: fleets.md
   - Batches and profiles: batch.md
+  - Network-wide history: history.md
   - Scenario reference: scenario.md
   - Python API: python.md
   - Results: results.md

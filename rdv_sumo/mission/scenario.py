@@ -25,6 +25,7 @@ from rdv_sumo.core.regression import RegressionConfig
 from rdv_sumo.core.risk import RiskConfig
 from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.errors import UserError
+from rdv_sumo.history.network import check_time_bins
 from rdv_sumo.mission.loop import MissionConfig
 from rdv_sumo.shipped import shipped_scenarios
 from rdv_sumo.worlds.registry import WORLDS
@@ -45,29 +46,48 @@ class HistoryConfig:
 
     Attributes:
         kind: `linear_decay`: the paper's θ̇_h(t) = v₀(1 − t/T); `speed_limits`: the SUMO
-            route's speed limits; `file`: a Parquet profile made by `rdv-sumo history`.
+            route's speed limits; `file`: a Parquet profile made by `rdv-sumo history`;
+            `network`: composed for the route from the network's speed table (by edge,
+            position and time bin, measured in the scenario's own traffic; docs/history.md).
         initial_speed_mps: v₀ of `linear_decay`.  Must be > 0.
         decay_time_s: T of `linear_decay`.  Must be > 0.
-        file: The profile of `kind = "file"`.  A relative path is taken from the scenario's
-            folder; for a shipped scenario, from the user cache
+        file: The profile of `kind = "file"`, or the table of `kind = "network"` (optional
+            there: by default the shipped table, else the user cache's).  A relative path is
+            taken from the scenario's folder; for a shipped scenario, from the user cache
             (`$RDV_SUMO_CACHE/profiles` or `~/.cache/rdv-sumo/profiles`).
         make_if_missing: Make a missing profile on the spot (`rdv-sumo history`, some
             minutes of SUMO runs) instead of stopping with an error.
+        time_bins_s: With `network`: the starts of the table's time bins, in SUMO time (s);
+            empty: the demand's periods.
+        runs: With `network`: the SUMO runs the table is measured in.  At least 1.
     """
 
-    kind: Literal["linear_decay", "speed_limits", "file"] = "linear_decay"
+    kind: Literal["linear_decay", "speed_limits", "file", "network"] = "linear_decay"
     initial_speed_mps: float = 10.0
     decay_time_s: float = 200.0
     file: str = ""
     make_if_missing: bool = False
+    time_bins_s: tuple[float, ...] = ()
+    runs: int = 4
 
-    __optional__ = ("initial_speed_mps", "decay_time_s", "file", "make_if_missing")
+    __optional__ = (
+        "initial_speed_mps",
+        "decay_time_s",
+        "file",
+        "make_if_missing",
+        "time_bins_s",
+        "runs",
+    )
 
     def __post_init__(self) -> None:
         if self.kind == "linear_decay" and (self.initial_speed_mps <= 0 or self.decay_time_s <= 0):
             raise ValueError("initial_speed_mps and decay_time_s must be positive")
         if self.kind == "file" and not self.file:
             raise ValueError("kind = 'file' needs file = 'path/to/profile.parquet'")
+        if self.runs < 1:
+            raise ValueError(f"runs must be at least 1, got {self.runs}")
+        if self.time_bins_s:
+            check_time_bins(self.time_bins_s)
 
 
 @dataclass(frozen=True)
@@ -484,9 +504,10 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
             f"{where} [uas]: lon/lat positions need a geo-referenced world "
             f"(a SUMO network); use start_m/landing_m/abort_m on {world!r}"
         )
-    if configs["history"].kind == "speed_limits" and not entry.route_speed_limits:
+    kind = configs["history"].kind
+    if kind in ("speed_limits", "network") and not entry.route_speed_limits:
         raise ScenarioError(
-            f"{where} [history]: kind 'speed_limits' needs a world with speed "
+            f"{where} [history]: kind {kind!r} needs a world with speed "
             f"limits (world = 'sumo'), not {world!r}"
         )
     return Scenario(
