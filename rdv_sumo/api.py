@@ -125,13 +125,9 @@ def parse_assignment(text: str, *, flag: str = "--set") -> tuple[str, Any]:
         >>> rs.parse_assignment("planner.kind=robust")
         ('planner.kind', 'robust')
     """
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise UserError(f"{flag} takes KEY=VALUE, e.g. planner.kind=robust; got {text!r}")
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value  # a bare string
+    from rdv_sumo.mission.scenario import parse_assignment as parse
+
+    return parse(text, flag=flag)
 
 
 def _dotted(overrides: Mapping[str, Any]) -> dict[str, Any]:

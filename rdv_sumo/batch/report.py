@@ -558,7 +558,7 @@ def _safe_name(key: str) -> str:
 
 def parse_reference(text: str | None) -> tuple[str, Any] | None:
     """ "planner.kind=risk_aware" -> ("planner.kind", "risk_aware"); numbers are parsed."""
-    from rdv_sumo.api import parse_assignment
+    from rdv_sumo.mission.scenario import parse_assignment
 
     if text is None:
         return None

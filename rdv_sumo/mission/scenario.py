@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import math
 import tomllib
 import types
@@ -413,6 +414,18 @@ def scenario_description(path: FsPath) -> str:
         return str(tomllib.loads(FsPath(path).read_text(encoding="utf-8")).get("description", ""))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return ""
+
+
+def parse_assignment(text: str, *, flag: str = "--set") -> tuple[str, Any]:
+    """One `--set KEY=VALUE`: (key, value), the value read as JSON, else a plain string;
+    a UserError naming `flag` when `text` has no ``=`` or no key (`rdv_sumo.api`'s doc)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise UserError(f"{flag} takes KEY=VALUE, e.g. planner.kind=robust; got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value  # a bare string
 
 
 def load_scenario(path: str | FsPath, overrides: dict[str, Any] | None = None) -> Scenario:
