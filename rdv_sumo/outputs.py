@@ -113,3 +113,28 @@ def write_run(
         written.append(name)
     write_summary(out_dir / "summary.json", summary)
     return ["summary.json", *written]
+
+
+def write_parquet_with_header(
+    path: Path, frame: pd.DataFrame, schema: Any, header: dict, key: bytes
+) -> None:
+    """`frame` as one Parquet file (zstd) of `schema`, `header` as JSON in the schema's
+    metadata under `key`; written atomically."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(frame, schema=schema, preserve_index=False)
+    meta = json.dumps(header, sort_keys=True, allow_nan=False)
+    table = table.replace_schema_metadata({key: meta.encode("utf-8")})
+    with atomic_path(Path(path)) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+
+
+def read_parquet_with_header(path: Path, key: bytes) -> tuple[Any, dict | None]:
+    """A file of `write_parquet_with_header`: (the Arrow table, its header, None when it has
+    none); OSError or pyarrow's ArrowException when it is no Parquet file."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    raw = (table.schema.metadata or {}).get(key)
+    return table, None if raw is None else json.loads(raw)

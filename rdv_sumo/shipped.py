@@ -26,6 +26,27 @@ def shipped_dir(name: str) -> Path:
     )
 
 
+def find_file(text: str, shipped: dict[str, Path], kind: str) -> tuple[Path | None, str]:
+    """A file named on a command line: an existing path, or the name of one of the `shipped`
+    files of `kind` ("scenario", "sweep"): (its path, ""), or (None, what is wrong and what
+    to give instead)."""
+    path = Path(text).expanduser()
+    if path.is_file():
+        return path, ""
+    stem = text[:-5] if text.endswith(".toml") else text
+    if stem in shipped and "/" not in text and "\\" not in text:
+        return shipped[stem], ""
+    what = (
+        f"{kind} file {text} does not exist"
+        if text.endswith(".toml") or "/" in text
+        else f"{text!r} is neither a {kind} file nor a shipped {kind}"
+    )
+    return None, (
+        f"{what}; give the path to a .toml {kind} or the name of a shipped {kind}: "
+        f"{', '.join(shipped)} (`rdv-sumo {kind}s` lists them)"
+    )
+
+
 def is_shipped(path: str | os.PathLike) -> bool:
     """True when `path` lies inside one of the shipped folders."""
     p = Path(path).resolve()

@@ -60,7 +60,7 @@ from rdv_sumo.mission.scenario import (
     read_toml,
 )
 from rdv_sumo.outputs import canonical_json
-from rdv_sumo.shipped import shipped_scenarios, shipped_sweeps
+from rdv_sumo.shipped import find_file, shipped_scenarios, shipped_sweeps
 
 __all__ = [
     "SPECIAL_KEYS",
@@ -245,23 +245,10 @@ def _describe_point(point: dict[str, Any]) -> str:
 
 def resolve_sweep_path(name_or_path: str | Path) -> Path:
     """A sweep file: a path, or the name of a shipped sweep (`rdv-sumo sweeps`)."""
-    text = str(name_or_path)
-    path = Path(text).expanduser()
-    if path.is_file():
-        return path
-    shipped = shipped_sweeps()
-    stem = text[:-5] if text.endswith(".toml") else text
-    if stem in shipped and "/" not in text and "\\" not in text:
-        return shipped[stem]
-    what = (
-        f"sweep file {text} does not exist"
-        if text.endswith(".toml") or "/" in text
-        else f"{text!r} is neither a sweep file nor a shipped sweep"
-    )
-    raise SweepError(
-        f"{what}; give the path to a .toml sweep or the name of a shipped sweep: "
-        f"{', '.join(shipped)} (`rdv-sumo sweeps` lists them)"
-    )
+    path, why = find_file(str(name_or_path), shipped_sweeps(), "sweep")
+    if path is None:
+        raise SweepError(why)
+    return path
 
 
 def resolve_base(base: str, base_dir: str | Path) -> Path | None:

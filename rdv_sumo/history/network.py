@@ -38,7 +38,6 @@ integrated) meets θ(t) at the grid times to within a quarter sample of one spee
 
 from __future__ import annotations
 
-import json
 import math
 import pathlib
 from collections.abc import Sequence
@@ -48,11 +47,10 @@ from typing import Any, Protocol
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from rdv_sumo.core.profile import HistoricalProfile, TabulatedProfile
 from rdv_sumo.errors import UserError
-from rdv_sumo.outputs import atomic_path
+from rdv_sumo.outputs import read_parquet_with_header, write_parquet_with_header
 
 FORMAT = "rdv_sumo.network_history/1"
 MODEL_VERSION = 2
@@ -283,25 +281,19 @@ class NetworkTable:
 def write_table(path: pathlib.Path, table: NetworkTable) -> None:
     """One Parquet file (zstd), the header as schema metadata; written atomically."""
     frame = table.frame[list(TABLE_COLUMNS)]
-    arrow = pa.Table.from_pandas(frame, schema=_SCHEMA, preserve_index=False)
-    meta = json.dumps(table.meta, sort_keys=True, allow_nan=False)
-    arrow = arrow.replace_schema_metadata({METADATA_KEY: meta.encode("utf-8")})
-    with atomic_path(pathlib.Path(path)) as tmp:
-        pq.write_table(arrow, tmp, compression="zstd")
+    write_parquet_with_header(pathlib.Path(path), frame, _SCHEMA, table.meta, METADATA_KEY)
 
 
 def read_table(path: pathlib.Path) -> NetworkTable:
     """A table written by write_table; NetworkTableError when the file is not one."""
     path = pathlib.Path(path)
     try:
-        arrow = pq.read_table(path)
+        arrow, meta = read_parquet_with_header(path, METADATA_KEY)
     except (OSError, pa.ArrowException) as exc:
         raise NetworkTableError(f"{path} is not a readable Parquet file: {exc}") from None
-    raw = (arrow.schema.metadata or {}).get(METADATA_KEY)
     how = "make one with `rdv-sumo history SCENARIO --network-table`"
-    if raw is None:
+    if meta is None:
         raise NetworkTableError(f"{path} is not a network speed table (no header); {how}")
-    meta = json.loads(raw)
     if meta.get("format") != FORMAT:
         raise NetworkTableError(
             f"{path} has network table format {meta.get('format')!r}; this version reads "

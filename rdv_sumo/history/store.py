@@ -18,7 +18,6 @@ where the file was made, so the same scenario and seed give the same bytes.
 
 from __future__ import annotations
 
-import json
 import pathlib
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,7 +25,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from rdv_sumo.core.profile import TabulatedProfile
 from rdv_sumo.core.regression import Posterior
@@ -38,7 +36,7 @@ from rdv_sumo.history.fit import (
     bin_for,
     tabulated,
 )
-from rdv_sumo.outputs import atomic_path
+from rdv_sumo.outputs import read_parquet_with_header, write_parquet_with_header
 
 FORMAT = "rdv_sumo.history/1"
 METADATA_KEY = b"rdv_sumo.history"
@@ -118,27 +116,21 @@ def write_history(path: pathlib.Path, history: History) -> None:
     profile = history.profile[list(PROFILE_COLUMNS)]
     traces = history.traces[list(TRACE_COLUMNS)].assign(kind="trace")
     frame = pd.concat([profile, traces], ignore_index=True).reindex(columns=list(_COLUMNS))
-    table = pa.Table.from_pandas(frame, schema=_SCHEMA, preserve_index=False)
-    meta = json.dumps(history.meta, sort_keys=True, allow_nan=False)
-    table = table.replace_schema_metadata({METADATA_KEY: meta.encode("utf-8")})
-    with atomic_path(pathlib.Path(path)) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+    write_parquet_with_header(pathlib.Path(path), frame, _SCHEMA, history.meta, METADATA_KEY)
 
 
 def read_history(path: pathlib.Path) -> History:
     """A history written by write_history; HistoryFileError when it is not one."""
     path = pathlib.Path(path)
     try:
-        table = pq.read_table(path)
+        table, meta = read_parquet_with_header(path, METADATA_KEY)
     except (OSError, pa.ArrowException) as exc:
         raise HistoryFileError(f"{path} is not a readable Parquet file: {exc}") from None
-    raw = (table.schema.metadata or {}).get(METADATA_KEY)
-    if raw is None:
+    if meta is None:
         raise HistoryFileError(
             f"{path} is not a history profile (no {METADATA_KEY.decode()} "
             "metadata); make one with `rdv-sumo history SCENARIO`"
         )
-    meta = json.loads(raw)
     if meta.get("format") != FORMAT:
         raise HistoryFileError(
             f"{path} has history format {meta.get('format')!r}; this "

@@ -28,7 +28,7 @@ from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.errors import UserError
 from rdv_sumo.history.network import check_time_bins
 from rdv_sumo.mission.loop import MissionConfig
-from rdv_sumo.shipped import shipped_scenarios
+from rdv_sumo.shipped import find_file, shipped_scenarios
 from rdv_sumo.worlds.registry import WORLDS
 
 
@@ -325,22 +325,10 @@ def resolve_scenario_path(name_or_path: str | FsPath | None) -> FsPath:
     shipped = shipped_scenarios()
     if name_or_path is None:
         return shipped[DEFAULT_SCENARIO]
-    text = str(name_or_path)
-    path = FsPath(text).expanduser()
-    if path.is_file():
-        return path
-    stem = text[:-5] if text.endswith(".toml") else text
-    if stem in shipped and "/" not in text and "\\" not in text:
-        return shipped[stem]
-    what = (
-        f"scenario file {text} does not exist"
-        if text.endswith(".toml") or "/" in text
-        else f"{text!r} is neither a scenario file nor a shipped scenario"
-    )
-    raise ScenarioError(
-        f"{what}; give the path to a .toml file or the name of a shipped "
-        f"scenario: {', '.join(shipped)} (`rdv-sumo scenarios` lists them)"
-    )
+    path, why = find_file(str(name_or_path), shipped, "scenario")
+    if path is None:
+        raise ScenarioError(why)
+    return path
 
 
 def merge_tables(base: dict[str, Any], child: dict[str, Any]) -> dict[str, Any]:
