@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from rdv_sumo.core.path import LinePath
 from rdv_sumo.core.planner import PlannerConfig, RendezvousPlanner
@@ -53,3 +54,19 @@ def paper_regression(
     for hi, yi in zip(h, a * h + rng.normal(0.0, noise, t.size), strict=True):
         blr.update(float(hi), float(yi))
     return blr, rng
+
+
+def fails(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """The one error line of a command that must fail (exit code 2, no traceback)."""
+    from rdv_sumo.cli.main import main
+
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse's own errors
+        code = exit_.code
+    out, err = capsys.readouterr()
+    assert code == 2, (out, err)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("rdv-sumo"), err
+    assert "Traceback" not in err
+    return lines[0]

@@ -11,63 +11,52 @@ import pytest
 from rdv_sumo.cli.main import main
 from rdv_sumo.shipped import shipped_scenarios, shipped_sweeps
 
+from conftest import fails
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _fails(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
-    try:
-        code = main(argv)
-    except SystemExit as exit_:  # argparse's own errors
-        code = exit_.code
-    out, err = capsys.readouterr()
-    assert code == 2, (out, err)
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("rdv-sumo"), err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 def test_a_scenario_that_is_not_utf8(tmp_path, capsys):
     bad = tmp_path / "latin1.toml"
     bad.write_bytes('name = "Müller"\n'.encode("latin-1"))
-    msg = _fails(["run", str(bad)], capsys)
+    msg = fails(["run", str(bad)], capsys)
     assert "not UTF-8" in msg and "latin1.toml" in msg
 
 
 @pytest.mark.parametrize("seed", ["-1", "2147483648", "seven", "1.5"])
 def test_a_seed_out_of_range_or_not_a_number(seed, capsys):
-    msg = _fails(["run", "paper_low_risk", "--seed", seed], capsys)
+    msg = fails(["run", "paper_low_risk", "--seed", seed], capsys)
     assert "--seed" in msg
 
 
 def test_a_seed_out_of_range_in_the_file(tmp_path, capsys):
     text = (ROOT / "scenarios" / "paper_low_risk.toml").read_text().replace("seed = 0", "seed = -3")
     (tmp_path / "neg.toml").write_text(text)
-    assert "'seed' must lie in [0," in _fails(["run", str(tmp_path / "neg.toml")], capsys)
+    assert "'seed' must lie in [0," in fails(["run", str(tmp_path / "neg.toml")], capsys)
 
 
 def test_an_unknown_scenario_name_lists_the_shipped_ones(capsys):
-    msg = _fails(["run", "paper_medium_risk"], capsys)
+    msg = fails(["run", "paper_medium_risk"], capsys)
     assert "paper_low_risk" in msg and "rdv-sumo scenarios" in msg
 
 
 def test_a_folder_given_as_scenario(capsys):
-    assert "does not exist" in _fails(["run", str(ROOT / "scenarios") + "/"], capsys)
+    assert "does not exist" in fails(["run", str(ROOT / "scenarios") + "/"], capsys)
 
 
 def test_an_unknown_command_and_an_unknown_flag(capsys):
-    assert "invalid choice" in _fails(["fly"], capsys)
-    assert "unrecognized arguments" in _fails(["run", "--sed", "3"], capsys)
+    assert "invalid choice" in fails(["fly"], capsys)
+    assert "unrecognized arguments" in fails(["run", "--sed", "3"], capsys)
 
 
 def test_batch_with_no_workers(capsys):
-    assert "--workers must be at least 1" in _fails(
+    assert "--workers must be at least 1" in fails(
         ["batch", str(ROOT / "sweeps" / "example.toml"), "--workers", "0"], capsys
     )
 
 
 def test_history_of_a_synthetic_scenario(capsys):
-    assert "needs world = 'sumo'" in _fails(["history", "paper_low_risk"], capsys)
+    assert "needs world = 'sumo'" in fails(["history", "paper_low_risk"], capsys)
 
 
 def test_scenarios_lists_every_shipped_scenario_with_its_description(capsys):
@@ -102,46 +91,46 @@ def test_batch_takes_a_shipped_sweep_by_name(tmp_path, capsys):
 
 
 def test_an_unknown_sweep_name_lists_the_shipped_ones(capsys):
-    msg = _fails(["batch", "exampel"], capsys)
+    msg = fails(["batch", "exampel"], capsys)
     assert "'exampel' is neither a sweep file nor a shipped sweep" in msg
     assert "example" in msg and "rdv-sumo sweeps" in msg
 
 
 def test_report_errors_have_the_common_prefix(tmp_path, capsys):
-    msg = _fails(["report", str(tmp_path)], capsys)
+    msg = fails(["report", str(tmp_path)], capsys)
     assert msg.startswith("rdv-sumo: error: no result rows in") and "rdv-sumo batch" in msg
-    msg = _fails(["report", str(tmp_path), "--reference", "planner.kind"], capsys)
+    msg = fails(["report", str(tmp_path), "--reference", "planner.kind"], capsys)
     assert msg.startswith("rdv-sumo: error: --reference takes KEY=VALUE")
 
 
 def test_a_bad_set_is_a_one_line_error(capsys):
-    msg = _fails(["run", "paper_low_risk", "--set", "planner.kind"], capsys)
+    msg = fails(["run", "paper_low_risk", "--set", "planner.kind"], capsys)
     assert "--set takes KEY=VALUE" in msg
-    msg = _fails(["run", "paper_low_risk", "--set", "planner.knd=robust"], capsys)
+    msg = fails(["run", "paper_low_risk", "--set", "planner.knd=robust"], capsys)
     assert "unknown key 'knd'" in msg and "[planner]" in msg
 
 
 def test_animate_on_a_folder_that_is_not_a_run(tmp_path, capsys):
     (tmp_path / "notes.txt").write_text("not a run")
-    msg = _fails(["animate", str(tmp_path)], capsys)
+    msg = fails(["animate", str(tmp_path)], capsys)
     assert f"{tmp_path} is not a run folder" in msg
     assert "summary.json, log.parquet, scenario.json, route.parquet" in msg
     assert "re-run" not in msg  # nothing was ever run here: nothing to re-run
     (tmp_path / "rows").mkdir()  # a batch folder: its missions' folders are under runs/
-    msg = _fails(["animate", str(tmp_path)], capsys)
+    msg = fails(["animate", str(tmp_path)], capsys)
     assert "is a batch folder" in msg and str(tmp_path / "runs") in msg
 
 
 def test_calibrate_on_a_batch_without_logs_names_keep_logs(tmp_path, capsys):
     (tmp_path / "rows").mkdir()
     (tmp_path / "rows" / "0123456789abcdef.parquet").write_bytes(b"")
-    msg = _fails(["calibrate", str(tmp_path), "--no-figures"], capsys)
+    msg = fails(["calibrate", str(tmp_path), "--no-figures"], capsys)
     assert msg.startswith("rdv-sumo: error:") and "--keep-logs" in msg
     assert "no scoreable plan" not in msg
 
 
 def test_fit_shape_on_evaluation_seeds_is_refused(capsys):
-    msg = _fails(["calibrate", "paper_low_risk", "--fit-shape", "--seeds", "1000:1002"], capsys)
+    msg = fails(["calibrate", "paper_low_risk", "--fit-shape", "--seeds", "1000:1002"], capsys)
     assert msg.startswith("rdv-sumo: error: --fit-shape") and "--seeds 200:400" in msg
 
 

@@ -26,22 +26,10 @@ from rdv_sumo.worlds.sumo.user_demand import (
     sumocfg_mismatches,
 )
 
+from conftest import fails
+
 REPO = pathlib.Path(__file__).resolve().parent.parent
 BERLIN = REPO / "scenarios" / "berlin_adlershof.toml"
-
-
-def _fails(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
-    """The one error line of a command that must fail (exit code 2, no traceback)."""
-    try:
-        code = main(argv)
-    except SystemExit as exit_:  # argparse's own errors
-        code = exit_.code
-    out, err = capsys.readouterr()
-    assert code == 2, (out, err)
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("rdv-sumo"), err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 def _routes(path: pathlib.Path, body: str) -> pathlib.Path:
@@ -448,16 +436,16 @@ def one_way(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
 def test_new_with_a_route_that_cannot_connect_is_refused_naming_both_edges(
     one_way, tmp_path, capsys
 ):
-    line = _fails(
+    line = fails(
         ["new", str(tmp_path / "x.toml"), "--network", str(one_way), "--route", "bc,ab"], capsys
     )
     assert "no road for cars leads from edge 'bc' to edge 'ab'" in line
     assert not (tmp_path / "x.toml").exists()
-    line = _fails(
+    line = fails(
         ["new", str(tmp_path / "x.toml"), "--network", str(one_way), "--route", "ab,zz"], capsys
     )
     assert "'zz' does not exist" in line
-    line = _fails(
+    line = fails(
         [
             "new",
             str(tmp_path / "x.toml"),
@@ -471,13 +459,13 @@ def test_new_with_a_route_that_cannot_connect_is_refused_naming_both_edges(
         capsys,
     )
     assert "not geo-referenced" in line and "--depot-xy" in line
-    line = _fails(["new", str(tmp_path / "x.toml"), "--network", str(one_way)], capsys)
+    line = fails(["new", str(tmp_path / "x.toml"), "--network", str(one_way)], capsys)
     assert "no route of 1.5–3 km" in line and "--route" in line
 
 
 def test_new_needs_a_network_and_one_depot(tmp_path, capsys):
-    assert "give --network" in _fails(["new", str(tmp_path / "x.toml")], capsys)
-    line = _fails(
+    assert "give --network" in fails(["new", str(tmp_path / "x.toml")], capsys)
+    line = fails(
         [
             "new",
             str(tmp_path / "x.toml"),
@@ -491,7 +479,7 @@ def test_new_needs_a_network_and_one_depot(tmp_path, capsys):
         capsys,
     )
     assert "not allowed with argument" in line
-    assert "X,Y" in _fails(
+    assert "X,Y" in fails(
         ["new", str(tmp_path / "x.toml"), "--network", "grid", "--depot-xy", "1"], capsys
     )
 
@@ -582,5 +570,5 @@ def test_new_with_a_network_path_a_given_route_and_depot(sumo_files, tmp_path, c
     assert sc.uas.start_m == sc.uas.landing_m == (500.0, 480.0)
     assert cfg.demand.periods and not cfg.demand.route_files  # randomTrips by default
     assert sc.regression.model == "paper"  # no fitted spread for a network of one's own
-    assert "exists" in _fails([*argv, "--depot-xy", "500,480"], capsys)
-    assert "outside network" in _fails([*argv, "--depot-xy", "5000,480", "--force"], capsys)
+    assert "exists" in fails([*argv, "--depot-xy", "500,480"], capsys)
+    assert "outside network" in fails([*argv, "--depot-xy", "5000,480", "--force"], capsys)
