@@ -83,6 +83,9 @@ class CarModels:
         self.models: dict[str, CarModel] = {}
         self._profiles: dict[int, HistoricalProfile] = {}
         self._table: NetworkTable | None = None  # [history] kind = "network": read once
+        if scenario.history.kind == "network":
+            # before the fleet's SUMO starts: a table that must be made first runs SUMO itself
+            self._table, _ = table_for_mission(scenario, world.base)
         self._planners: dict[int, RendezvousPlanner] = {}  # route index → its planner
         self._by_shape: dict[tuple[int, int], RendezvousPlanner] = {}  # table sizes → built
         self.build_times_s: list[float] = []
@@ -120,8 +123,7 @@ class CarModels:
         is seen (a route's profile, like its planner, is made once)."""
         if self.scenario.history.kind != "network":
             return self.world.default_profile(car_id)
-        if self._table is None:
-            self._table, _ = table_for_mission(self.scenario, self.world.base)
+        assert self._table is not None  # read when the fleet was built
         return compose_for_world(
             self.scenario,
             self.world.base,
