@@ -40,6 +40,7 @@ from rdv_sumo.api import (  # cheap: the API imports its heavy modules when a fu
     MissionRun,
     batch,
     calibrate,
+    fit,
     history,
     load_scenario,
     load_sweep,
@@ -70,6 +71,8 @@ _LAZY = {
     "MeasurementModel": "rdv_sumo.core.measurement",
     "RegressionConfig": "rdv_sumo.core.regression",
     "Sweep": "rdv_sumo.batch.sweep",
+    "FitResult": "rdv_sumo.batch.fit",
+    "Calibration": "rdv_sumo.mission.calibration",
 }
 
 __all__ = [
@@ -81,6 +84,7 @@ __all__ = [
     "__version__",
     "batch",
     "calibrate",
+    "fit",
     "history",
     "load_scenario",
     "load_sweep",

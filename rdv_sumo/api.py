@@ -36,6 +36,7 @@ from rdv_sumo.errors import UserError
 if TYPE_CHECKING:  # the heavy modules are imported when a function runs, not on import
     import pandas as pd
 
+    from rdv_sumo.batch.fit import FitResult
     from rdv_sumo.batch.report import Report
     from rdv_sumo.batch.run import BatchStats
     from rdv_sumo.batch.sweep import Sweep
@@ -53,6 +54,7 @@ __all__ = [
     "MissionRun",
     "batch",
     "calibrate",
+    "fit",
     "history",
     "load_scenario",
     "load_sweep",
@@ -837,8 +839,7 @@ def calibrate(
     """
     from rdv_sumo.batch.calibrate import calibration_report, collect, read_runs
     from rdv_sumo.batch.calibrate import fit_shape as fit
-    from rdv_sumo.batch.run import default_workers, run_batch
-    from rdv_sumo.batch.sweep import parse_sweep
+    from rdv_sumo.batch.run import default_workers, fly_seeds
     from rdv_sumo.mission.scenario import resolve_scenario_path
     from rdv_sumo.outputs import atomic_path, jsonable, write_figure
 
@@ -859,22 +860,15 @@ def calibrate(
         path = resolve_scenario_path(target)
         if out is None:
             tmp = tempfile.TemporaryDirectory(prefix=f"rdv-sumo-calibrate-{path.stem}-")
-        missions = Path(out) if out is not None else Path(tmp.name)
-        data = {
-            "name": f"calibrate-{path.stem}",
-            "base": str(path.resolve()),
-            "grid": {"seed": seeds},
-            "fixed": _dotted(overrides),
-        }
-        sweep = parse_sweep(data, Path.cwd(), where="rdv-sumo calibrate")
-        run_batch(
-            sweep,
-            missions,
+        runs = fly_seeds(
+            path,
+            seeds,
+            Path(out) if out is not None else Path(tmp.name),
+            name=f"calibrate-{path.stem}",
+            fixed=_dotted(overrides),
             workers=workers or default_workers(),
             progress=progress,
-            keep_logs=True,
         )
-        runs = missions / "runs"
     try:
         fc = collect(read_runs(runs))
         result = CalibrationResult(calibration_report(fc), fc.table)
@@ -905,6 +899,79 @@ def calibrate(
         write_figure(where / "pit.png", pit_figure(t))
         result.files += [where / "reliability.png", where / "pit.png"]
     return result
+
+
+def fit(
+    scenario: PathLike,
+    *,
+    out: PathLike | None = None,
+    work: PathLike | None = None,
+    routes: int = 12,
+    runs: int = 2,
+    fit_seeds: Sequence[int] = range(200, 260),
+    rounds: int = 3,
+    eval_seeds: Sequence[int] = range(1000, 1100),
+    workers: int | None = None,
+    progress: bool = True,
+    **overrides: Any,
+) -> FitResult:
+    """Make a network and its traffic ready for the calibrated model (`rdv-sumo fit`): the
+    network history (`[history] kind = "network"`), the process spread and the residual
+    shapes, refitted over rounds of missions on fitting seeds, written as one calibration
+    file that the scenario's missions find by themselves; then flown once on evaluation seeds.
+
+    Args:
+        scenario: a SUMO scenario (its name or file).
+        out: the calibration file (default: the scenario's ``[regression] calibration``,
+            else the user cache, keyed by the network's bytes and the traffic).
+        work: where the stages and their missions are kept (default: the user cache's
+            fits/); a fit called again goes on from there.
+        routes: random routes the spread's probe cars drive.
+        runs: SUMO runs per route.
+        fit_seeds: the first round's block of fitting seeds (a range below 1000); the later
+            rounds fly the next blocks of the same length.
+        rounds: fly-and-refit rounds at most.
+        eval_seeds: the evaluation seeds (a range, ≥ 1000).
+        workers: parallel processes (default: one per CPU).
+        progress: show progress bars.
+        **overrides: scenario keys to change, as in `load_scenario`.
+
+    Returns:
+        FitResult: ``.calibration`` (spread, shape, meta), ``.file``, ``.report`` (the
+        stages' wall times, the rounds' held-out coverage, the evaluation's scores).
+
+    Example:
+        >>> import rdv_sumo as rs
+        >>> f = rs.fit("berlin_adlershof", **{"history.kind": "network"})  # doctest: +SKIP
+        >>> f.report["evaluation"]["at_decision"]["coverage_95"]["coverage"]  # doctest: +SKIP
+    """
+    from rdv_sumo.batch.fit import FitSettings
+    from rdv_sumo.batch.fit import fit as run_fit
+    from rdv_sumo.mission.scenario import resolve_scenario_path
+
+    settings = FitSettings(
+        routes=routes,
+        runs_per_route=runs,
+        fit_seeds=_seed_range(fit_seeds, "fit_seeds"),
+        rounds=rounds,
+        eval_seeds=_seed_range(eval_seeds, "eval_seeds"),
+    )
+    return run_fit(
+        resolve_scenario_path(scenario),
+        _dotted(overrides),
+        settings=settings,
+        out=Path(out) if out is not None else None,
+        work=Path(work) if work is not None else None,
+        workers=workers,
+        progress=progress,
+    )
+
+
+def _seed_range(seeds: Sequence[int], name: str) -> range:
+    seeds = list(seeds)
+    if not seeds or seeds != list(range(seeds[0], seeds[0] + len(seeds))):
+        raise UserError(f"{name} must be consecutive seeds (a range), got {seeds[:5]}…")
+    return range(seeds[0], seeds[0] + len(seeds))
 
 
 def history(

@@ -202,6 +202,32 @@ def run_batch(
     return stats
 
 
+def fly_seeds(
+    scenario_path: Path,
+    seeds: Iterable[int],
+    out_dir: Path,
+    *,
+    name: str,
+    fixed: dict[str, Any] | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+) -> Path:
+    """Fly a scenario file on `seeds` as a batch in `out_dir` (resuming what is there), with
+    every mission's run folder kept; returns the folder of run folders (`out_dir/runs`).
+    `fixed`: dotted scenario keys to change in every mission."""
+    from rdv_sumo.batch.sweep import parse_sweep
+
+    data = {
+        "name": name,
+        "base": str(Path(scenario_path).resolve()),
+        "grid": {"seed": list(seeds)},
+        "fixed": dict(fixed or {}),
+    }
+    sweep = parse_sweep(data, Path.cwd(), where=f"rdv-sumo {name.split('-')[0]}")
+    run_batch(sweep, out_dir, workers=workers, progress=progress, keep_logs=True)
+    return Path(out_dir) / "runs"
+
+
 def outcome_text(outcomes: Counter) -> str:
     order = ["rendezvous", "abort", "failure", "error"]
     keys = order + sorted(k for k in outcomes if k not in order)

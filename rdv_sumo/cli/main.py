@@ -1,5 +1,5 @@
 """The `rdv-sumo` command line: run | fleet | new | scenarios | sweeps | networks | history |
-batch | report | calibrate | animate | export.  Each command calls the Python API
+fit | batch | report | calibrate | animate | export.  Each command calls the Python API
 (`rdv_sumo.api`) and adds its defaults for where files go and its printed lines."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from rdv_sumo.api import load_mission_scenario, parse_assignment, run, summary_text
-from rdv_sumo.cli import batch, calibrate, fleet, history, new, report, viz
+from rdv_sumo.cli import batch, calibrate, fit, fleet, history, new, report, viz
 from rdv_sumo.errors import UserError
 from rdv_sumo.mission.scenario import DEFAULT_SCENARIO, MAX_SEED, scenario_description, with_gui
 from rdv_sumo.shipped import shipped_scenarios, shipped_sweeps
@@ -140,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     for module in (history, batch, report, viz):
         module.add_cli(sub)
     calibrate.add_cli(sub, add_set_option)
+    fit.add_cli(sub, add_set_option)
     fleet.add_cli(sub, seed_arg, add_set_option)
     for name in ("run", "fleet"):  # the commands with --gui
         sub.choices[name].add_argument(

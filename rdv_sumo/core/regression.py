@@ -481,6 +481,10 @@ class RegressionConfig:
             noise, in samples.  Must be > 0.
         shape: The calibrated model's residual law: `network` (the quantiles measured for
             the network, `core/shape.py`) or `gaussian`.
+        calibration: A calibration file made by `rdv-sumo fit SCENARIO --out FILE` (relative
+            to the scenario file) for the calibrated model's spread and shape; empty: the
+            one fitted for the scenario's network and traffic, found by itself
+            (`mission/calibration.py`).
     """
 
     basis: str = "polynomial"
@@ -496,6 +500,7 @@ class RegressionConfig:
     spread: str = "network"
     noise_prior_samples: float = 10.0
     shape: str = "network"
+    calibration: str = ""
 
     __optional__ = (
         "rff_features",
@@ -506,6 +511,7 @@ class RegressionConfig:
         "spread",
         "noise_prior_samples",
         "shape",
+        "calibration",
     )
 
     def __post_init__(self) -> None:

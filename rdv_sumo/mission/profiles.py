@@ -14,6 +14,7 @@ import dataclasses
 import json
 import pathlib
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from rdv_sumo.core.profile import TabulatedProfile
@@ -34,6 +35,7 @@ from rdv_sumo.history.store import (
     read_history,
     write_history,
 )
+from rdv_sumo.mission.calibration import calibration_for_mission, fit_command
 from rdv_sumo.mission.scenario import Scenario, ScenarioError
 from rdv_sumo.shipped import cache_dir, is_shipped
 from rdv_sumo.worlds.registry import WORLDS
@@ -77,10 +79,16 @@ def history_file(scenario: Scenario) -> pathlib.Path:
     return path.resolve()
 
 
-def history_request(scenario: Scenario, seed: int | None = None) -> HistoryRequest:
+def history_request(
+    scenario: Scenario,
+    seed: int | None = None,
+    profile: Callable[[Any], TabulatedProfile] | None = None,
+) -> HistoryRequest:
     """The route, network and step of the scenario's missions, as a history needs them, and the
     predictor to replay for the spread (the route is the one `seed`, default the scenario's,
-    draws; no SUMO is started here)."""
+    draws; no SUMO is started here).  The profile the predictor replays with: `profile(world)`
+    when given, else the route's speed limits with `[history] kind = "speed_limits"`, else
+    none (the file's own, cross-fitted)."""
     _sumo_scenario(scenario)
     step = scenario.mission.time_step_s
     world = WORLDS[scenario.world].make(
@@ -102,15 +110,22 @@ def history_request(scenario: Scenario, seed: int | None = None) -> HistoryReque
         basis=reg.make_basis(),
         prior=reg.prior(),
         measurement=scenario.measurement,
-        mission_profile=world.default_profile()
+        mission_profile=profile(world)
+        if profile is not None
+        else world.default_profile()
         if scenario.history.kind == "speed_limits"
         else None,
     )
 
 
-def network_spread_requests(scenario: Scenario, routes: int) -> list[HistoryRequest]:
+def network_spread_requests(
+    scenario: Scenario,
+    routes: int,
+    profile: Callable[[Scenario, Any], TabulatedProfile] | None = None,
+) -> list[HistoryRequest]:
     """One request per route drawn by seeds 0 … routes − 1 on the scenario's network (its
-    origin and destination let go), each predicted with that route's speed limits."""
+    origin and destination let go), each predicted with that route's speed limits, or with
+    `profile(scenario, world)` of the route's world when given (the network table's)."""
     _sumo_scenario(scenario)
     target = dataclasses.replace(
         scenario.world_config.target,
@@ -123,9 +138,12 @@ def network_spread_requests(scenario: Scenario, routes: int) -> list[HistoryRequ
     free = dataclasses.replace(
         scenario,
         world_config=dataclasses.replace(scenario.world_config, target=target),
-        history=dataclasses.replace(scenario.history, kind="speed_limits"),
+        history=scenario.history
+        if profile is not None
+        else dataclasses.replace(scenario.history, kind="speed_limits"),
     )
-    return [history_request(free, seed=k) for k in range(routes)]
+    on_route = (lambda world: profile(free, world)) if profile is not None else None
+    return [history_request(free, seed=k, profile=on_route) for k in range(routes)]
 
 
 def network_spread_path(network_path: pathlib.Path) -> pathlib.Path:
@@ -136,8 +154,9 @@ def network_spread_path(network_path: pathlib.Path) -> pathlib.Path:
 
 def spread_for_mission(scenario: Scenario, world: Any) -> ProcessSpread:
     """σ²_proc of the calibrated model: from the profile file ([regression] spread =
-    "profile", fitted on its probes) or for the network ("network": a spread fitted with
-    `rdv-sumo history SCENARIO --network-spread`, else the registry's); none for the paper's."""
+    "profile", fitted on its probes) or for the network ("network": the calibration file of
+    `rdv-sumo fit` (`mission.calibration`), else a spread fitted with `rdv-sumo history
+    SCENARIO --network-spread`, else the registry's); none for the paper's."""
     reg = scenario.regression
     if reg.model != "calibrated":
         return ProcessSpread()
@@ -152,15 +171,19 @@ def spread_for_mission(scenario: Scenario, world: Any) -> ProcessSpread:
             )
         return ProcessSpread(stored["speed_var_m2ps2"], stored["correlation_time_s"])
     path = getattr(world, "network_path", None)
+    fitted = calibration_for_mission(scenario, world) if path is not None else None
+    if fitted is not None:
+        return fitted.spread
     if path is not None and network_spread_path(path).is_file():
         stored = json.loads(network_spread_path(path).read_text())
         return ProcessSpread(stored["speed_var_m2ps2"], stored["correlation_time_s"])
     shipped = network_spread(scenario.world_config.network) if path is not None else None
     if shipped is None:
         raise ScenarioError(
-            f"{scenario.source} [regression]: model = 'calibrated' needs the process spread of "
-            f"network {getattr(scenario.world_config, 'network', '?')!r}, and none is fitted; fit "
-            f"it with `rdv-sumo history {scenario.source} --network-spread`"
+            f"{scenario.source} [regression]: model = 'calibrated' needs a calibration of "
+            f"network {getattr(scenario.world_config, 'network', '?')!r} for this traffic, and "
+            f"none is fitted; fit it with `{fit_command(scenario)}` (or fly the paper's "
+            "model: --set regression.model=paper)"
         )
     return shipped
 
@@ -261,12 +284,16 @@ def prior_for_mission(scenario: Scenario, world: Any, basis: Basis) -> Posterior
 
 
 def shape_for_mission(scenario: Scenario, world: Any) -> ResidualShape | None:
-    """The residual shape of the calibrated model: the registry's for the scenario's network
-    (measured with `rdv-sumo calibrate SCENARIO --fit-shape`), None (a Gaussian) for the
-    paper's model, for `[regression] shape = "gaussian"` and for networks without one."""
+    """The residual shape of the calibrated model: the calibration file's
+    (`mission.calibration`), else the registry's for the scenario's network; None (a
+    Gaussian) for the paper's model, for `[regression] shape = "gaussian"`, for a calibration
+    fitted without one and for networks without one."""
     reg = scenario.regression
     if reg.model != "calibrated" or reg.shape != "network":
         return None
     if getattr(world, "network_path", None) is None:
         return None
+    fitted = calibration_for_mission(scenario, world)
+    if fitted is not None:
+        return fitted.shape
     return network_shape(getattr(scenario.world_config, "network", ""))

@@ -1,0 +1,130 @@
+"""`rdv-sumo fit`: one calibration file for a network and its traffic, that missions find by
+themselves, refused for other traffic; the fit's stages resume where they stopped."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import shutil
+
+import pytest
+
+import rdv_sumo as rs
+from rdv_sumo.batch.fit import _world
+from rdv_sumo.cli.main import main
+from rdv_sumo.core.spread import ProcessSpread
+from rdv_sumo.mission.calibration import (
+    Calibration,
+    CalibrationFileError,
+    cache_path,
+    calibration_key,
+    write_calibration,
+)
+from rdv_sumo.mission.profiles import shape_for_mission, spread_for_mission
+from rdv_sumo.mission.scenario import ScenarioError
+from rdv_sumo.worlds.sumo.networks import resolve_network
+
+from conftest import fails
+
+
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("RDV_SUMO_CACHE", str(tmp_path / "cache"))
+
+
+def _scenario(name: str = "berlin_adlershof", **overrides):
+    return rs.load_scenario(name, **overrides)
+
+
+def _file_for(scenario, path: pathlib.Path, q: float = 12.0) -> pathlib.Path:
+    world = _world(scenario)
+    key = calibration_key(scenario, world)
+    meta = {"key": key, "network": scenario.world_config.network, "network_file": "x.net.xml"}
+    write_calibration(path, Calibration(ProcessSpread(q, 20.0), None, meta))
+    return path
+
+
+def test_a_calibration_file_for_other_traffic_is_refused(tmp_path: pathlib.Path) -> None:
+    """Made for Berlin at its demand: refused by Berlin at twice the demand and by the grid,
+    each naming the fit that makes the right file; read by the traffic it was made for."""
+    f = _file_for(_scenario(), tmp_path / "berlin.json")
+    same = _scenario(**{"regression.calibration": str(f)})
+    assert spread_for_mission(same, _world(same)) == ProcessSpread(12.0, 20.0)
+    assert shape_for_mission(same, _world(same)) is None  # fitted without one: a Gaussian
+    for other in (
+        _scenario(**{"regression.calibration": str(f), "sumo.demand.scale": 2.0}),
+        _scenario("grid", **{"regression.calibration": str(f)}),
+    ):
+        with pytest.raises(CalibrationFileError) as err:
+            spread_for_mission(other, _world(other))
+        text = str(err.value)
+        assert "was fitted for network 'berlin_adlershof'" in text
+        assert f"`rdv-sumo fit {other.source} --out {f}`" in text
+
+
+def test_a_missing_or_broken_calibration_file_names_the_fit(tmp_path: pathlib.Path) -> None:
+    missing = _scenario(**{"regression.calibration": str(tmp_path / "none.json")})
+    with pytest.raises(CalibrationFileError, match=r"does not exist; make it with `rdv-sumo fit"):
+        spread_for_mission(missing, _world(missing))
+    (tmp_path / "bad.json").write_text("{not json")
+    bad = _scenario(**{"regression.calibration": str(tmp_path / "bad.json")})
+    with pytest.raises(CalibrationFileError, match=r"cannot be read .*rdv-sumo fit"):
+        spread_for_mission(bad, _world(bad))
+
+
+def test_the_cache_file_is_found_and_a_new_network_without_one_names_the_fit(
+    tmp_path: pathlib.Path,
+) -> None:
+    """A network the registry does not know (Berlin's file under another name): no spread
+    anywhere names `rdv-sumo fit`; once its file is in the cache, missions read it."""
+    net = tmp_path / "my_city.net.xml"
+    shutil.copy(resolve_network("berlin_adlershof"), net)
+    s = _scenario(**{"sumo.network": str(net)})
+    with pytest.raises(ScenarioError, match=r"none is fitted; fit it with `rdv-sumo fit "):
+        spread_for_mission(s, _world(s))
+    _file_for(s, cache_path(s, _world(s)), q=7.5)
+    assert spread_for_mission(s, _world(s)).speed_var_m2ps2 == 7.5
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["grid", "--fit-seeds", "900:990", "--rounds", "2"], "fitting seeds lie below 1000"),
+        (["grid", "--eval-seeds", "10:20"], "--eval-seeds must be seeds ≥ 1000"),
+        (["grid", "--fit-seeds", "5"], "--fit-seeds takes a range A:B"),
+        (["paper_high_risk"], "fits a SUMO network's traffic"),
+    ],
+)
+def test_fit_refuses_settings_it_cannot_fit_with(argv, says, capsys) -> None:
+    assert says in fails(["fit", *argv], capsys)
+
+
+@pytest.mark.sumo
+def test_fit_makes_a_file_the_missions_read_and_resumes(tmp_path: pathlib.Path, capsys) -> None:
+    work = tmp_path / "work"
+    argv = ["fit", "grid", "--routes", "2", "--runs", "1", "--fit-seeds", "200:206"]
+    argv += ["--rounds", "2", "--eval-seeds", "1000:1002", "--work", str(work), "--no-progress"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    report = json.loads(out.strip().splitlines()[-1])
+    assert set(report["stages"]) == {"history", "spread", "round_1", "round_2", "evaluate"}
+    assert [r["seeds"] for r in report["rounds"]] == ["200:206", "206:212"]
+    assert report["evaluation"]["runs"] == 2 and report["evaluation_seeds"] == "1000:1002"
+    s = _scenario("grid")
+    file = cache_path(s, _world(s))
+    assert f"file       {file}" in out
+    stored = json.loads(file.read_text())
+    spread = json.loads((work / "spread.json").read_text())
+    assert stored["spread"]["speed_var_m2ps2"] == spread["speed_var_m2ps2"] > 0
+    assert stored["shape"] == json.loads((work / "round-2.json").read_text())["shape"]
+    assert stored["key"] == calibration_key(s, _world(s))
+    # the missions of the scenario read it, and say so in their summary
+    assert shape_for_mission(s, _world(s)).to_dict() == stored["shape"]
+    # run again: every stage is read back, no mission is flown again
+    flown = sorted(p.name for p in work.rglob("summary.json"))
+    assert main(argv) == 0
+    again = capsys.readouterr().out
+    for stage in ("history", "spread", "round-1", "round-2", "evaluate"):
+        assert f"{stage:10s} done before" in again
+    assert sorted(p.name for p in work.rglob("summary.json")) == flown
+    assert json.loads(file.read_text())["shape"] == stored["shape"]
