@@ -7,6 +7,7 @@ import json
 import pathlib
 import shutil
 
+import pandas as pd
 import pytest
 
 import rdv_sumo as rs
@@ -128,3 +129,21 @@ def test_fit_makes_a_file_the_missions_read_and_resumes(tmp_path: pathlib.Path, 
         assert f"{stage:10s} done before" in again
     assert sorted(p.name for p in work.rglob("summary.json")) == flown
     assert json.loads(file.read_text())["shape"] == stored["shape"]
+
+
+@pytest.mark.sumo
+def test_a_mission_cut_once_scored_makes_the_same_forecasts() -> None:
+    """`[mission] end_when_scored`: the fit's rounds fly only until every deciding plan can be
+    scored; the forecasts are those of the whole mission, the flight a fraction of it."""
+    from rdv_sumo.batch.calibrate import forecasts_of_run
+
+    whole = rs.run("berlin_adlershof", seed=7, progress=False)
+    scenario = rs.load_scenario("berlin_adlershof", **{"mission.end_when_scored": True})
+    cut = rs.run(scenario, seed=7, progress=False)
+    assert cut.outcome == "cut" and whole.outcome in ("rendezvous", "abort")
+    assert cut.summary["decision_time_s"] == whole.summary["decision_time_s"]
+    assert cut.summary["mission_time_s"] < 0.5 * whole.summary["mission_time_s"]
+    a = forecasts_of_run("whole", whole.summary, whole.log)
+    b = forecasts_of_run("cut", cut.summary, cut.log)
+    assert len(a) >= 10
+    pd.testing.assert_frame_equal(a.drop(columns="run"), b.drop(columns="run"))

@@ -485,8 +485,11 @@ def test_new_needs_a_network_and_one_depot(tmp_path, capsys):
 
 
 @pytest.mark.sumo
-def test_new_then_run_on_a_netgenerate_network_with_route_file_demand(sumo_files, capsys):
+def test_new_then_fit_then_run_on_a_netgenerate_network_with_route_file_demand(
+    sumo_files, capsys, monkeypatch
+):
     root = sumo_files["root"]
+    monkeypatch.setenv("RDV_SUMO_CACHE", str(root / "cache"))  # the fit writes there
     _sumocfg(
         root / "town.sumocfg",
         net_file=sumo_files["net"].name,
@@ -516,10 +519,20 @@ def test_new_then_run_on_a_netgenerate_network_with_route_file_demand(sumo_files
     assert again.read_text().split("[history]")[1] == text.split("[history]")[1]
     capsys.readouterr()
     out = root / "run"
+    # as a user does: the calibrated model needs the fit first, which the error names
+    line = fails(["run", str(scenario), "--out", str(out), "--no-figures", "--no-progress"], capsys)
+    assert f"fit it with `rdv-sumo fit {scenario}`" in line
+    small = ["--routes", "1", "--runs", "1", "--fit-seeds", "200:203", "--rounds", "1"]
+    fitted = [*small, "--eval-seeds", "1000:1003", "--work", str(root / "fit"), "--no-progress"]
+    assert main(["fit", str(scenario), *fitted]) == 0
     assert main(["run", str(scenario), "--out", str(out), "--no-figures"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] in ("rendezvous", "abort"), summary["reason"]
     assert summary["route_origin_edge"] == cfg.target.origin_edge
+    assert (
+        summary["residual_shape"]
+        == json.loads((root / "fit" / "round-1.json").read_text())["shape"]
+    )
 
 
 @pytest.mark.sumo
@@ -569,6 +582,7 @@ def test_new_with_a_network_path_a_given_route_and_depot(sumo_files, tmp_path, c
     assert (cfg.target.origin_edge, cfg.target.destination_edge) == ("A0B0", "E4D4")
     assert sc.uas.start_m == sc.uas.landing_m == (500.0, 480.0)
     assert cfg.demand.periods and not cfg.demand.route_files  # randomTrips by default
-    assert sc.regression.model == "paper"  # no fitted spread for a network of one's own
+    assert sc.regression.model == "calibrated"
+    assert f"`rdv-sumo fit {scenario}`" in capsys.readouterr().out  # a network of one's own
     assert "exists" in fails([*argv, "--depot-xy", "500,480"], capsys)
     assert "outside network" in fails([*argv, "--depot-xy", "5000,480", "--force"], capsys)

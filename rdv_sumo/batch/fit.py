@@ -12,12 +12,14 @@ stage that ended is read back, a half-flown block of missions goes on from its l
 3. shape, in rounds (the plans depend on the bound, so the bound is fitted on plans made with
    it): round r flies block r of the fitting seeds with the calibration of round r − 1 (round
    1: the spread and a Gaussian) and fits the residual shape, and the decision's own, on its
-   plans (`batch.calibrate.fit_shape`).  Block r is flown after every fit before it and is
+   plans (`batch.calibrate.fit_shape`); each mission ends once those plans can be scored
+   (`[mission] end_when_scored`).  Block r is flown after every fit before it and is
    fitted on by none of them, so its coverage (95 %, every deciding-phase plan) measures
    round r − 1's calibration on held-out seeds; the rounds stop once that coverage moves by
    less than `tolerance` from one round to the next, or after `rounds`.
-4. evaluate: the written file flown once on evaluation seeds (≥ 1000, never fitted on), the
-   coverage at the decision with its Wilson interval, the widths and the CRPS.
+4. evaluate: the written file flown once on evaluation seeds (≥ 1000, never fitted on), whole
+   missions: the coverage at the decision with its Wilson interval, the widths, the CRPS and
+   the missions' outcomes.
 
 Fitting seeds lie below 1000: the blocks are consecutive, block r = [start + (r − 1)·n,
 start + r·n) for `fit_seeds` = [start, start + n).
@@ -28,12 +30,19 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rdv_sumo.batch.calibrate import calibration_report, collect, fit_shape, read_runs
+from rdv_sumo.batch.calibrate import (
+    CalibrationError,
+    calibration_report,
+    collect,
+    fit_shape,
+    read_runs,
+)
 from rdv_sumo.batch.run import fly_seeds
 from rdv_sumo.core.shape import ResidualShape
 from rdv_sumo.core.spread import ProcessSpread
@@ -187,7 +196,7 @@ def fit(
     world = _world(scenario)
     key = calibration_key(scenario, world)
     target = out or explicit_path(scenario) or cache_path(scenario, world)
-    folder = work or cache_dir("fits") / f"{target.stem}-{key[:16]}"
+    folder = work or cache_dir("fits") / f"{world.network_path.name.split('.')[0]}-{key[:16]}"
     stages = _Stages(folder, echo)
     echo(f"fit        {scenario.source} on {world.network_path.name}; work folder {folder}")
     start = time.perf_counter()
@@ -210,10 +219,20 @@ def fit(
     cal = dataclasses.replace(cal, meta={**cal.meta, "rounds": rounds})
     write_calibration(target, cal)
     echo(f"written    {target}")
-    evaluation = stages.run(
-        "evaluate",
-        lambda: _scores(fly(target, settings.eval_seeds, "evaluate")),
-    )
+
+    def evaluate() -> dict[str, Any]:
+        fc, outcomes = fly(target, settings.eval_seeds, "evaluate")
+        if fc is None:  # every car left its route before a plan could be scored
+            return {
+                "runs": sum(outcomes.values()),
+                "all_plans": {},
+                "at_decision": {},
+                "by_horizon_tercile": [],
+                "outcomes": outcomes,
+            }
+        return {**_scores(fc), "outcomes": outcomes}
+
+    evaluation = stages.run("evaluate", evaluate)
     report["stages"]["evaluate"] = evaluation.pop("wall_s")
     report["evaluation"] = evaluation
     report["evaluation_seeds"] = _text(settings.eval_seeds)
@@ -298,8 +317,14 @@ class _Flights:
     workers: int | None
     progress: bool
 
-    def __call__(self, calibration: Path, seeds: range, name: str) -> Any:
+    def __call__(
+        self, calibration: Path, seeds: range, name: str, *, cut: bool = False
+    ) -> tuple[Any, dict[str, int]]:
+        """The forecasts of the missions and their outcomes; `cut`: each ends once its deciding plans can be
+        scored (`[mission] end_when_scored`: the same forecasts, a fraction of the flight)."""
         fixed = {**self.overrides, "regression.calibration": str(calibration.resolve())}
+        if cut:
+            fixed["mission.end_when_scored"] = True
         runs = fly_seeds(
             self.scenario_path,
             seeds,
@@ -309,7 +334,12 @@ class _Flights:
             workers=self.workers,
             progress=self.progress,
         )
-        return collect(read_runs(runs))
+        flown = list(read_runs(runs))
+        outcomes = dict(sorted(Counter(s.get("outcome") or "error" for _, s, _ in flown).items()))
+        try:
+            return collect(flown), outcomes
+        except CalibrationError:  # no plan of these missions could be scored
+            return None, outcomes
 
 
 def _rounds(
@@ -326,11 +356,12 @@ def _rounds(
         write_calibration(flown_with, cal)
 
         def one_round(r: int = r, flown_with: Path = flown_with) -> dict[str, Any]:
-            fc = fly(flown_with, settings.block(r), f"round-{r}")
-            bins = min(6, len(fc.table) // 20)  # 20 residuals a horizon bin at least
+            fc, _ = fly(flown_with, settings.block(r), f"round-{r}", cut=True)
+            scored = len(fc.table) if fc is not None else 0
+            bins = min(6, scored // 20)  # 20 residuals a horizon bin at least
             if bins < 1:
                 raise FitError(
-                    f"round {r} scored {len(fc.table)} plans of {len(settings.block(r))} "
+                    f"round {r} scored {scored} plans of {len(settings.block(r))} "
                     "missions, too few for a residual shape; give a longer --fit-seeds block"
                 )
             return {"shape": fit_shape(fc, bins).to_dict(), **_scores(fc)}

@@ -53,7 +53,8 @@ def evaluation_lines(report: dict) -> list[str]:
     """The evaluation as `rdv-sumo fit` prints it: coverage at the decision with its Wilson
     interval, the widths and the CRPS, then the stages' wall times."""
     ev = report["evaluation"]
-    lines = [f"evaluation seeds {report['evaluation_seeds']}, {ev['runs']} missions"]
+    outcomes = ", ".join(f"{k} {v}" for k, v in ev.get("outcomes", {}).items())
+    lines = [f"evaluation seeds {report['evaluation_seeds']}, {ev['runs']} missions: {outcomes}"]
     dec = ev.get("at_decision") or {}
     if dec:
         c = dec["coverage_95"]
@@ -62,6 +63,8 @@ def evaluation_lines(report: dict) -> list[str]:
             f"{c['wilson_hi']:.3f}] of {c['n']}, "
             f"width {dec['width_95_m']:.1f} m, CRPS {dec['crps_m']:.2f} m"
         )
+    if not dec:
+        lines.append("decision   no plan at a decision could be scored (see the outcomes)")
     a = ev.get("all_plans") or {}
     if a:
         lines.append(

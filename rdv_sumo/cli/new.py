@@ -150,5 +150,7 @@ def cmd_new(args: argparse.Namespace) -> int:
     load_scenario(out)  # what was written must load (a failure here is a bug, not the user's)
     print(f"wrote {out}: route {scenario.route_note}")
     print(f"UAS depot ({depot[0]:.0f}, {depot[1]:.0f}) m, {scenario.depot_note}")
+    if not scenario.calibrated:
+        print(f"make its traffic's calibration once with `rdv-sumo fit {out}`")
     print(f"run it with `rdv-sumo run {out}`")
     return 0

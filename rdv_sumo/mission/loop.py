@@ -99,6 +99,11 @@ class MissionConfig:
             keeps its reserve: the plan's t_max is the smaller of `[planner] horizon_s` and
             the time left less this, and a drone that cannot wait longer aborts ("time
             limit: ...").  Must lie in [0, max_duration_s).
+        end_when_scored: End the mission (outcome `cut`) once every forecast of the
+            deciding phase can be scored: the log reaches the planned rendezvous time of
+            every deciding plan and of the decision's.  What was flown until then is the
+            same; what follows (the rendezvous, the landing) is not simulated.  For the
+            fitting rounds of `rdv-sumo fit`, which read only those forecasts.
     """
 
     time_step_s: float = 1.0
@@ -108,8 +113,9 @@ class MissionConfig:
     landing_tolerance_m: float = 1.0
     commit_course: Literal["replan", "hold"] = "replan"
     time_reserve_s: float = 10.0
+    end_when_scored: bool = False
 
-    __optional__ = ("commit_course", "time_reserve_s")
+    __optional__ = ("commit_course", "time_reserve_s", "end_when_scored")
 
     def __post_init__(self) -> None:
         if self.time_step_s <= 0 or self.max_duration_s <= 0:
@@ -160,6 +166,7 @@ class _State:
     worst_margin_J: float | None = None  # energy left above the last plan's worst case
     decision_trigger: str | None = None  # "t1" (t₁ ≤ ε) or "look_ahead"
     hold: HoldCourse | None = None  # the committed course when it waits for the car
+    scored_until_s: float = -math.inf  # the latest planned rendezvous of a deciding plan
 
     def go(
         self,
@@ -462,7 +469,10 @@ class Mission:
         self._flights[phase](plan, t, st)
         # The row is the state at the start of the step, when obs was taken and plan made,
         # and the phase the step was flown in.
+        deciding = st.decision_time is None or st.decision_time == t
         self._log.append(self._row(t, obs, plan, rho, phase.value, uas_prev, energy_prev))
+        if deciding and plan is not None and plan.ok:
+            st.scored_until_s = max(st.scored_until_s, t + self._log[-1].t1_s + self._log[-1].t2_s)
         self._last_step_plan = plan
         self._render(plan, phase, st)
         self._k += 1  # the step [t, t + T_s] has been flown
@@ -471,6 +481,9 @@ class Mission:
             st.go(Phase.DONE, "battery depleted", outcome="failure")
         elif st.phase is not Phase.DONE and self._k * ts >= c.max_duration_s - 1e-9:
             st.go(Phase.DONE, f"not landed within {c.max_duration_s:.0f} s", outcome="failure")
+        elif c.end_when_scored and st.phase not in (Phase.DECIDING, Phase.DONE):
+            if t >= st.scored_until_s:
+                st.go(Phase.DONE, "cut: every deciding plan can be scored", outcome="cut")
         return st.phase is not Phase.DONE
 
     def _plan(self, obs: Observation, t: float, st: _State) -> tuple[Plan | None, float]:

@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 from rdv_sumo.worlds.registry import WORLDS
 
-Outcome = Literal["rendezvous", "abort", "failure", "error"]
+Outcome = Literal["rendezvous", "abort", "failure", "error", "cut"]
 
 
 @dataclass(frozen=True)

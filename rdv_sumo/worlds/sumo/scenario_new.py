@@ -200,7 +200,8 @@ def depot_note(network: SumoNetwork, route: RouteChoice, depot_xy_m: tuple[float
 class NewScenario:
     """What the scenario file says: `network` (a NAME or an absolute path) or `config` (a
     .sumocfg, as written: relative to the scenario file), the route, the depot (network m) and
-    whether the network has a fitted process spread (then the calibrated model is used)."""
+    whether the network's calibration ships with the package (else the file says to make it
+    with `rdv-sumo fit`; the calibrated model is written either way)."""
 
     name: str
     seed: int
@@ -223,16 +224,15 @@ def _q(text: str) -> str:
 def scenario_text(s: NewScenario) -> str:
     """The complete, commented scenario file."""
     x, y = s.depot_xy_m
-    if s.calibrated:
-        model = (
-            'model = "calibrated"            # the predictive model measured on this network\'s '
-            "traffic: learned noise, process spread, residual shape"
-        )
-    else:
-        model = (
-            'model = "paper"                 # the paper\'s Var = ψᵀΣψ; once '
-            "`rdv-sumo history THIS_FILE --network-spread` has fitted the network's process "
-            'spread, model = "calibrated" predicts better'
+    model = (
+        'model = "calibrated"            # the predictive model measured on this network\'s '
+        "traffic: learned noise, process spread, residual shape"
+    )
+    if not s.calibrated:
+        model += (
+            "\n                                 # (fitted for this traffic by `rdv-sumo fit "
+            "THIS_FILE`, once, before `rdv-sumo run`;\n                                 # "
+            'model = "paper" flies without: the paper\'s Var = ψᵀΣψ)'
         )
     source = [f"network = {_q(s.network)}"] if s.network is not None else []
     if s.config is not None:
