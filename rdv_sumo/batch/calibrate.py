@@ -187,8 +187,10 @@ def _scored(f: pd.DataFrame, shape: ResidualShape | None) -> pd.DataFrame:
 
 def committed_energy(name: str, summary: dict[str, Any], log: pd.DataFrame) -> dict | None:
     """Energy spent from the decision to the end against the worst case predicted then (J),
-    for a mission that proceeded; None otherwise."""
+    for a mission that proceeded and flew to its end (not `cut`); None otherwise."""
     if summary.get("decision") != "proceed" or summary.get("worst_case_energy_J") is None:
+        return None
+    if summary.get("outcome") == "cut":  # its flight after the forecasts was not simulated
         return None
     at = log[log["time_s"] == summary.get("decision_time_s")]
     if at.empty or summary.get("energy_left_J") is None:
