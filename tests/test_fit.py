@@ -147,3 +147,24 @@ def test_a_mission_cut_once_scored_makes_the_same_forecasts() -> None:
     b = forecasts_of_run("cut", cut.summary, cut.log)
     assert len(a) >= 10
     pd.testing.assert_frame_equal(a.drop(columns="run"), b.drop(columns="run"))
+
+
+def test_berlin_with_its_network_history_reads_the_shipped_calibration() -> None:
+    """networks/calibration/ holds files `rdv-sumo fit` made (each names its command); the
+    scenario whose traffic and history a file was fitted for finds it by its key."""
+    from rdv_sumo.shipped import shipped_dir
+
+    shipped = json.loads(
+        (shipped_dir("networks") / "calibration" / "berlin_adlershof-network.json").read_text()
+    )
+    assert shipped["command"] == "rdv-sumo fit berlin_adlershof --set history.kind=network"
+    s = _scenario(**{"history.kind": "network"})
+    assert shipped["key"] == calibration_key(s, _world(s))
+    assert spread_for_mission(s, _world(s)).speed_var_m2ps2 == shipped["spread"]["speed_var_m2ps2"]
+    assert shape_for_mission(s, _world(s)).to_dict() == shipped["shape"]
+    # the default Berlin scenario (speed limits) is other traffic for it: not read
+    plain = _scenario()
+    assert (
+        spread_for_mission(plain, _world(plain)).speed_var_m2ps2
+        != shipped["spread"]["speed_var_m2ps2"]
+    )

@@ -209,7 +209,7 @@ def fit(
         f"spread     q = {spread['speed_var_m2ps2']:.2f} (m/s)², τ = "
         f"{spread['correlation_time_s']:.1f} s from {spread['probes']} probes"
     )
-    meta = _meta(scenario, world, key, settings)
+    meta = _meta(scenario, world, key, settings, overrides)
     cal = Calibration(
         ProcessSpread(spread["speed_var_m2ps2"], spread["correlation_time_s"]), None, meta
     )
@@ -242,8 +242,19 @@ def fit(
     return FitResult(read_calibration(target), target, report)
 
 
-def _meta(scenario: Scenario, world: Any, key: str, settings: FitSettings) -> dict[str, Any]:
+def _meta(
+    scenario: Scenario,
+    world: Any,
+    key: str,
+    settings: FitSettings,
+    overrides: dict[str, Any],
+) -> dict[str, Any]:
     from rdv_sumo.worlds.sumo.install import sumo_version
+
+    sets = "".join(
+        f" --set {k}={v if isinstance(v, str) else json.dumps(v)}"
+        for k, v in sorted(overrides.items())
+    )
 
     return {
         "key": key,
@@ -251,7 +262,7 @@ def _meta(scenario: Scenario, world: Any, key: str, settings: FitSettings) -> di
         "network": scenario.world_config.network,
         "network_file": world.network_path.name,
         "sumo_version": sumo_version(),
-        "command": f"rdv-sumo fit {_shown(scenario)}",
+        "command": f"rdv-sumo fit {_shown(scenario)}{sets}",
         "scenario": scenario.name,
         "settings": {
             "routes": settings.routes,
