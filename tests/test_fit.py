@@ -129,6 +129,9 @@ def test_fit_makes_a_file_the_missions_read_and_resumes(tmp_path: pathlib.Path, 
         assert f"{stage:10s} done before" in again
     assert sorted(p.name for p in work.rglob("summary.json")) == flown
     assert json.loads(file.read_text())["shape"] == stored["shape"]
+    # other settings never read these stages back
+    other = [*argv[:3], "3", *argv[4:]]  # --routes 3
+    assert "holds a fit with other traffic, settings" in fails(other, capsys)
 
 
 @pytest.mark.sumo

@@ -28,6 +28,7 @@ start + r·n) for `fit_seeds` = [start, start + n).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import time
 from collections import Counter
@@ -157,6 +158,18 @@ class _Stages:
         self.echo = echo
         folder.mkdir(parents=True, exist_ok=True)
 
+    def claim(self, what: dict[str, Any]) -> None:
+        """Mark the folder as this fit's; refuse one that holds another fit's stages."""
+        path = self.folder / "fit.json"
+        text = json.dumps(jsonable(what), indent=2, sort_keys=True) + "\n"
+        if path.is_file() and json.loads(path.read_text()) != json.loads(text):
+            raise FitError(
+                f"the work folder {self.folder} holds a fit with other traffic, settings or "
+                "--set changes; give another --work folder, or delete it to start again"
+            )
+        with atomic_path(path) as tmp:
+            tmp.write_text(text)
+
     def run(self, name: str, make: Callable[[], dict[str, Any]]) -> dict[str, Any]:
         path = self.folder / f"{name}.json"
         if path.is_file():
@@ -196,8 +209,13 @@ def fit(
     world = _world(scenario)
     key = calibration_key(scenario, world)
     target = out or explicit_path(scenario) or cache_path(scenario, world)
-    folder = work or cache_dir("fits") / f"{world.network_path.name.split('.')[0]}-{key[:16]}"
+    # one work folder per traffic, settings and scenario changes: a stage is read back only
+    # by the fit that made it
+    what = {"key": key, "settings": _settings(settings), "overrides": overrides}
+    run_key = hashlib.sha256(json.dumps(jsonable(what), sort_keys=True).encode()).hexdigest()
+    folder = work or cache_dir("fits") / f"{world.network_path.name.split('.')[0]}-{run_key[:16]}"
     stages = _Stages(folder, echo)
+    stages.claim(what)
     echo(f"fit        {scenario.source} on {world.network_path.name}; work folder {folder}")
     start = time.perf_counter()
     report: dict[str, Any] = {"stages": {}}
@@ -220,19 +238,7 @@ def fit(
     write_calibration(target, cal)
     echo(f"written    {target}")
 
-    def evaluate() -> dict[str, Any]:
-        fc, outcomes = fly(target, settings.eval_seeds, "evaluate")
-        if fc is None:  # every car left its route before a plan could be scored
-            return {
-                "runs": sum(outcomes.values()),
-                "all_plans": {},
-                "at_decision": {},
-                "by_horizon_tercile": [],
-                "outcomes": outcomes,
-            }
-        return {**_scores(fc), "outcomes": outcomes}
-
-    evaluation = stages.run("evaluate", evaluate)
+    evaluation = stages.run("evaluate", lambda: _evaluate(fly, target, settings.eval_seeds))
     report["stages"]["evaluate"] = evaluation.pop("wall_s")
     report["evaluation"] = evaluation
     report["evaluation_seeds"] = _text(settings.eval_seeds)
@@ -240,6 +246,26 @@ def fit(
     cal = dataclasses.replace(cal, meta={**cal.meta, "evaluation": evaluation})
     write_calibration(target, cal)
     return FitResult(read_calibration(target), target, report)
+
+
+def _evaluate(fly: _Flights, target: Path, seeds: range) -> dict[str, Any]:
+    """The written file flown on the evaluation seeds: scores and outcomes."""
+    fc, outcomes = fly(target, seeds, "evaluate")
+    if fc is None:  # every car left its route before a plan could be scored
+        empty = {"all_plans": {}, "at_decision": {}, "by_horizon_tercile": []}
+        return {"runs": sum(outcomes.values()), **empty, "outcomes": outcomes}
+    return {**_scores(fc), "outcomes": outcomes}
+
+
+def _settings(settings: FitSettings) -> dict[str, Any]:
+    return {
+        "routes": settings.routes,
+        "runs_per_route": settings.runs_per_route,
+        "fit_seeds": _text(settings.fit_seeds),
+        "rounds": settings.rounds,
+        "tolerance": settings.tolerance,
+        "eval_seeds": _text(settings.eval_seeds),
+    }
 
 
 def _meta(
@@ -264,13 +290,7 @@ def _meta(
         "sumo_version": sumo_version(),
         "command": f"rdv-sumo fit {_shown(scenario)}{sets}",
         "scenario": scenario.name,
-        "settings": {
-            "routes": settings.routes,
-            "runs_per_route": settings.runs_per_route,
-            "fit_seeds": _text(settings.fit_seeds),
-            "rounds": settings.rounds,
-            "tolerance": settings.tolerance,
-        },
+        "settings": _settings(settings),
     }
 
 
