@@ -98,40 +98,28 @@ def add_cli(
         help="where the stages and their missions are kept (default: the user cache's fits/); "
         "a fit run again goes on from there",
     )
-    p.add_argument(
-        "--routes",
-        type=int,
-        default=_DEFAULTS.routes,
-        help=f"random routes for the spread's probes (default {_DEFAULTS.routes})",
-    )
-    p.add_argument(
-        "--runs",
-        type=int,
-        default=_DEFAULTS.runs_per_route,
-        help=f"SUMO runs per route (default {_DEFAULTS.runs_per_route})",
-    )
-    p.add_argument(
-        "--fit-seeds",
-        type=_range("--fit-seeds"),
-        default=_DEFAULTS.fit_seeds,
-        metavar="A:B",
-        help="the first round's fitting seeds; later rounds fly the next blocks "
-        f"(default {_DEFAULTS.fit_seeds.start}:{_DEFAULTS.fit_seeds.stop}; all below 1000)",
-    )
-    p.add_argument(
-        "--rounds",
-        type=int,
-        default=_DEFAULTS.rounds,
-        help=f"fly-and-refit rounds at most (default {_DEFAULTS.rounds})",
-    )
-    p.add_argument(
-        "--eval-seeds",
-        type=_range("--eval-seeds"),
-        default=_DEFAULTS.eval_seeds,
-        metavar="A:B",
-        help="evaluation seeds, ≥ 1000 (default "
-        f"{_DEFAULTS.eval_seeds.start}:{_DEFAULTS.eval_seeds.stop})",
-    )
+    d = _DEFAULTS
+    for flag, default, what in (
+        ("--routes", d.routes, "random routes for the spread's probes"),
+        ("--runs", d.runs_per_route, "SUMO runs per route"),
+        ("--rounds", d.rounds, "fly-and-refit rounds at most"),
+    ):
+        p.add_argument(flag, type=int, default=default, help=f"{what} (default {default})")
+    for flag, default, what in (
+        (
+            "--fit-seeds",
+            d.fit_seeds,
+            "the first round's fitting seeds, all below 1000; later rounds fly the next blocks",
+        ),
+        ("--eval-seeds", d.eval_seeds, "evaluation seeds, ≥ 1000"),
+    ):
+        p.add_argument(
+            flag,
+            type=_range(flag),
+            default=default,
+            metavar="A:B",
+            help=f"{what} (default {default.start}:{default.stop})",
+        )
     p.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPUs)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     add_set_option(p)

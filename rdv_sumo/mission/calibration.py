@@ -37,9 +37,9 @@ from rdv_sumo.core.spread import ProcessSpread
 from rdv_sumo.history.make import network_sha256
 from rdv_sumo.history.network_make import table_key
 from rdv_sumo.mission.network_profiles import table_request
-from rdv_sumo.mission.scenario import Scenario, ScenarioError
+from rdv_sumo.mission.scenario import Scenario, ScenarioError, file_of_scenario
 from rdv_sumo.outputs import atomic_path
-from rdv_sumo.shipped import cache_dir, is_shipped, shipped_dir
+from rdv_sumo.shipped import cache_dir, shipped_dir
 
 FORMAT = "rdv-sumo calibration"
 MODEL_VERSION = 1  # bump when the calibrated model reads its parameters differently
@@ -116,14 +116,7 @@ def cache_path(scenario: Scenario, world: Any) -> pathlib.Path:
 def explicit_path(scenario: Scenario) -> pathlib.Path | None:
     """`[regression] calibration` as a path (relative to the scenario file), None if not given."""
     text = scenario.regression.calibration
-    if not text:
-        return None
-    path = pathlib.Path(text).expanduser()
-    if not path.is_absolute():
-        if is_shipped(scenario.source):  # nothing is written beside a shipped file
-            return cache_dir("calibrations") / path.name
-        path = pathlib.Path(scenario.source).resolve().parent / path
-    return path.resolve()
+    return file_of_scenario(scenario, text, "calibrations") if text else None
 
 
 def fit_command(scenario: Scenario, out: pathlib.Path | None = None) -> str:

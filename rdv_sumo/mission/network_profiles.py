@@ -39,8 +39,8 @@ from rdv_sumo.history.network_make import (
     make_table,
     table_key,
 )
-from rdv_sumo.mission.scenario import Scenario, ScenarioError
-from rdv_sumo.shipped import cache_dir, is_shipped, shipped_dir
+from rdv_sumo.mission.scenario import Scenario, ScenarioError, file_of_scenario
+from rdv_sumo.shipped import cache_dir, shipped_dir
 from rdv_sumo.worlds.sumo.install import sumo_version
 
 
@@ -74,14 +74,8 @@ def cache_folder(request: TableRequest) -> pathlib.Path:
 
 def explicit_table_path(scenario: Scenario) -> pathlib.Path | None:
     """`[history] file` as a path (relative to the scenario file), None when not given."""
-    if not scenario.history.file:
-        return None
-    path = pathlib.Path(scenario.history.file).expanduser()
-    if not path.is_absolute():
-        if is_shipped(scenario.source):  # nothing is written beside a shipped file
-            return cache_dir("history") / path.name
-        path = pathlib.Path(scenario.source).resolve().parent / path
-    return path.resolve()
+    text = scenario.history.file
+    return file_of_scenario(scenario, text, "history") if text else None
 
 
 def how_to_make(scenario: Scenario, out: pathlib.Path | None = None) -> str:

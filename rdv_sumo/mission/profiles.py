@@ -36,7 +36,7 @@ from rdv_sumo.history.store import (
     write_history,
 )
 from rdv_sumo.mission.calibration import calibration_for_mission, fit_command
-from rdv_sumo.mission.scenario import Scenario, ScenarioError
+from rdv_sumo.mission.scenario import Scenario, ScenarioError, file_of_scenario
 from rdv_sumo.shipped import cache_dir, is_shipped
 from rdv_sumo.worlds.registry import WORLDS
 from rdv_sumo.worlds.sumo.networks import network_shape, network_spread
@@ -71,12 +71,7 @@ def history_file(scenario: Scenario) -> pathlib.Path:
     for a scenario shipped with the package, whose profiles live in the user cache
     (`$RDV_SUMO_CACHE/profiles` or ~/.cache/rdv-sumo/profiles): nothing is written beside a
     shipped file."""
-    path = pathlib.Path(scenario.history.file).expanduser()
-    if not path.is_absolute():
-        if is_shipped(scenario.source):
-            return cache_dir("profiles") / path.name
-        path = pathlib.Path(scenario.source).resolve().parent / path
-    return path.resolve()
+    return file_of_scenario(scenario, scenario.history.file, "profiles")
 
 
 def history_request(

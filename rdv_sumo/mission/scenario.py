@@ -28,7 +28,7 @@ from rdv_sumo.core.uas import UASConfig
 from rdv_sumo.errors import UserError
 from rdv_sumo.history.network import check_time_bins
 from rdv_sumo.mission.loop import MissionConfig
-from rdv_sumo.shipped import find_file, shipped_scenarios
+from rdv_sumo.shipped import cache_dir, find_file, is_shipped, shipped_scenarios
 from rdv_sumo.worlds.registry import WORLDS
 
 
@@ -329,6 +329,18 @@ def resolve_scenario_path(name_or_path: str | FsPath | None) -> FsPath:
     if path is None:
         raise ScenarioError(why)
     return path
+
+
+def file_of_scenario(scenario: Scenario, text: str, cache_kind: str) -> FsPath:
+    """A file a scenario names (`[history] file`, `[regression] calibration`): relative paths
+    start at the scenario file's folder, except for a shipped scenario, whose files live in
+    the user cache's `cache_kind` folder (nothing is written beside a shipped file)."""
+    path = FsPath(text).expanduser()
+    if not path.is_absolute():
+        if is_shipped(scenario.source):
+            return cache_dir(cache_kind) / path.name
+        path = FsPath(scenario.source).resolve().parent / path
+    return path.resolve()
 
 
 def merge_tables(base: dict[str, Any], child: dict[str, Any]) -> dict[str, Any]:
