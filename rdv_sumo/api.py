@@ -909,7 +909,7 @@ def fit(
     routes: int = 12,
     runs: int = 2,
     fit_seeds: Sequence[int] = range(200, 260),
-    rounds: int = 3,
+    rounds: int = 4,
     eval_seeds: Sequence[int] = range(1000, 1100),
     workers: int | None = None,
     progress: bool = True,

@@ -117,7 +117,12 @@ def test_fit_makes_a_file_the_missions_read_and_resumes(tmp_path: pathlib.Path, 
     stored = json.loads(file.read_text())
     spread = json.loads((work / "spread.json").read_text())
     assert stored["spread"]["speed_var_m2ps2"] == spread["speed_var_m2ps2"] > 0
-    assert stored["shape"] == json.loads((work / "round-2.json").read_text())["shape"]
+    # round 1's shape, the one measured on held-out seeds (round 2's block), is the file's
+    assert report["rounds"][0]["chosen"] and "chosen" not in report["rounds"][1]
+    assert (
+        report["rounds"][0]["held_out_coverage_95"] == report["rounds"][1]["coverage_95_all_plans"]
+    )
+    assert stored["shape"] == json.loads((work / "round-1.json").read_text())["shape"]
     assert stored["key"] == calibration_key(s, _world(s))
     # the missions of the scenario read it, and say so in their summary
     assert shape_for_mission(s, _world(s)).to_dict() == stored["shape"]

@@ -15,8 +15,11 @@ stage that ended is read back, a half-flown block of missions goes on from its l
    plans (`batch.calibrate.fit_shape`); each mission ends once those plans can be scored
    (`[mission] end_when_scored`).  Block r is flown after every fit before it and is
    fitted on by none of them, so its coverage (95 %, every deciding-phase plan) measures
-   round r − 1's calibration on held-out seeds; the rounds stop once that coverage moves by
-   less than `tolerance` from one round to the next, or after `rounds`.
+   round r − 1's calibration on held-out seeds.  The rounds stop once that held-out coverage
+   lies within `tolerance` of 95 % or moves by less than `tolerance` from one round to the
+   next, or after `rounds`.  The file takes the shape whose held-out coverage came nearest
+   95 % (the iteration need not settle: a shape fitted on plans made with a wide bound can
+   under-cover once the plans are made with it).
 4. evaluate: the written file flown once on evaluation seeds (≥ 1000, never fitted on), whole
    missions: the coverage at the decision with its Wilson interval, the widths, the CRPS and
    the missions' outcomes.
@@ -66,6 +69,7 @@ from rdv_sumo.shipped import cache_dir, is_shipped
 from rdv_sumo.worlds.registry import WORLDS
 
 FIRST_EVALUATION_SEED = 1000
+NOMINAL = 0.95  # the bound's level the rounds are judged by
 
 
 class FitError(UserError):
@@ -89,7 +93,7 @@ class FitSettings:
     routes: int = 12
     runs_per_route: int = 2
     fit_seeds: range = range(200, 260)
-    rounds: int = 3
+    rounds: int = 4
     tolerance: float = 0.01
     eval_seeds: range = range(1000, 1100)
 
@@ -381,23 +385,14 @@ def _rounds(
     echo: Callable[[str], None],
     report: dict[str, Any],
 ) -> tuple[Calibration, list[dict[str, Any]]]:
+    """The fly-and-refit rounds (the module docstring): the calibration whose held-out
+    coverage came nearest the nominal 95 %, and each round's entry for the report."""
     rounds: list[dict[str, Any]] = []
+    shapes: list[ResidualShape] = []
     for r in range(1, settings.rounds + 1):
         flown_with = stages.folder / f"calibration-{r - 1}.json"
         write_calibration(flown_with, cal)
-
-        def one_round(r: int = r, flown_with: Path = flown_with) -> dict[str, Any]:
-            fc, _ = fly(flown_with, settings.block(r), f"round-{r}", cut=True)
-            scored = len(fc.table) if fc is not None else 0
-            bins = min(6, scored // 20)  # 20 residuals a horizon bin at least
-            if bins < 1:
-                raise FitError(
-                    f"round {r} scored {scored} plans of {len(settings.block(r))} "
-                    "missions, too few for a residual shape; give a longer --fit-seeds block"
-                )
-            return {"shape": fit_shape(fc, bins).to_dict(), **_scores(fc)}
-
-        done = stages.run(f"round-{r}", one_round)
+        done = stages.run(f"round-{r}", lambda r=r, f=flown_with: _round(fly, f, settings, r))
         report["stages"][f"round_{r}"] = done["wall_s"]
         c = done["all_plans"]["coverage_95"]
         rounds.append(
@@ -414,10 +409,37 @@ def _rounds(
             f"{done['all_plans']['forecasts']} plans ({rounds[-1]['flown_with']}), "
             f"{done['at_decision']['coverage_95']['coverage']:.3f} at the decision"
         )
-        cal = dataclasses.replace(cal, shape=ResidualShape.from_dict(done["shape"]))
-        if r >= 3 and abs(c - rounds[-2]["coverage_95_all_plans"]) < settings.tolerance:
-            break
+        shapes.append(ResidualShape.from_dict(done["shape"]))
+        cal = dataclasses.replace(cal, shape=shapes[-1])
+        if r >= 2:
+            rounds[-2]["held_out_coverage_95"] = c  # round r − 1's shape, flown on block r
+            held = [x["held_out_coverage_95"] for x in rounds[:-1]]
+            near = abs(held[-1] - NOMINAL) <= settings.tolerance
+            if near or (len(held) >= 2 and abs(held[-1] - held[-2]) < settings.tolerance):
+                break
+    measured = [x for x in rounds if "held_out_coverage_95" in x]
+    if measured:  # the nearest to 95 %; on a tie the later
+        best = min(measured[::-1], key=lambda x: abs(x["held_out_coverage_95"] - NOMINAL))
+        cal = dataclasses.replace(cal, shape=shapes[best["round"] - 1])
+        best["chosen"] = True
+        echo(
+            f"chosen     round {best['round']}'s shape: held-out 95 % coverage "
+            f"{best['held_out_coverage_95']:.3f}"
+        )
     return cal, rounds
+
+
+def _round(fly: _Flights, flown_with: Path, settings: FitSettings, r: int) -> dict[str, Any]:
+    """Round r: block r flown with `flown_with` (cut missions), the shape fitted on them."""
+    fc, _ = fly(flown_with, settings.block(r), f"round-{r}", cut=True)
+    scored = len(fc.table) if fc is not None else 0
+    bins = min(6, scored // 20)  # 20 residuals a horizon bin at least
+    if bins < 1:
+        raise FitError(
+            f"round {r} scored {scored} plans of {len(settings.block(r))} missions, too few "
+            "for a residual shape; give a longer --fit-seeds block"
+        )
+    return {"shape": fit_shape(fc, bins).to_dict(), **_scores(fc)}
 
 
 def _scores(fc: Any) -> dict[str, Any]:
