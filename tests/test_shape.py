@@ -43,7 +43,7 @@ def test_the_fit_gives_the_empirical_quantiles_of_each_horizon_bin():
     edges = np.quantile(h, [0, 1 / 3, 2 / 3, 1])
     for b in range(3):
         sel = (h >= edges[b]) & ((h < edges[b + 1]) if b < 2 else (h <= edges[b + 1]))
-        assert shape.horizon_s[b] == pytest.approx(np.median(h[sel]))
+        assert shape.horizon_s[b] == pytest.approx(np.median(h[sel]), abs=5e-4)  # to 1 ms
         np.testing.assert_allclose(shape.quantiles[b], np.quantile(u[sel], LEVELS))
     # the bound's factors at z = 1.96 are the 2.5 % and 97.5 % quantiles, asymmetric here
     lo, hi = shape.factors(1.96, np.array(shape.horizon_s))
@@ -51,6 +51,19 @@ def test_the_fit_gives_the_empirical_quantiles_of_each_horizon_bin():
     np.testing.assert_allclose(lo, [r[LEVELS.index(0.025)] for r in shape.quantiles], atol=1e-3)
     np.testing.assert_allclose(hi, [r[LEVELS.index(0.975)] for r in shape.quantiles], atol=1e-3)
     assert np.all(-lo > 2.5 * hi)
+
+
+def test_horizons_a_millisecond_apart_make_one_bin_that_survives_the_file():
+    """Plans that keep their rendezvous the same time ahead (a drone waiting on a long
+    deciding phase) have horizons that differ below the file's 1 ms: one bin, not six bins
+    that the file would round onto one horizon."""
+    rng = np.random.default_rng(2)
+    h = 25.299 + rng.uniform(0.0, 4e-4, 600)
+    u = rng.normal(size=h.size)
+    shape = ResidualShape.fit(u, h, bins=6)
+    assert shape.horizon_s == (25.299,)
+    assert ResidualShape.from_dict(shape.to_dict()).to_dict() == shape.to_dict()
+    np.testing.assert_allclose(shape.quantiles[0], np.quantile(u, LEVELS))
 
 
 def test_the_cdf_inverts_the_quantiles_and_the_casadi_twin_agrees():

@@ -18,8 +18,9 @@ stage that ended is read back, a half-flown block of missions goes on from its l
    round r − 1's calibration on held-out seeds.  The rounds stop once that held-out coverage
    lies within `tolerance` of 95 % or moves by less than `tolerance` from one round to the
    next, or after `rounds`.  The file takes the shape whose held-out coverage came nearest
-   95 % (the iteration need not settle: a shape fitted on plans made with a wide bound can
-   under-cover once the plans are made with it).
+   95 %, over all plans and at the decision (the sum of the two distances; the iteration
+   need not settle: a shape fitted on plans made with a wide bound can under-cover once the
+   plans are made with it).
 4. evaluate: the written file flown once on evaluation seeds (≥ 1000, never fitted on), whole
    missions: the coverage at the decision with its Wilson interval, the widths, the CRPS and
    the missions' outcomes.
@@ -411,22 +412,32 @@ def _rounds(
         )
         shapes.append(ResidualShape.from_dict(done["shape"]))
         cal = dataclasses.replace(cal, shape=shapes[-1])
-        if r >= 2:
-            rounds[-2]["held_out_coverage_95"] = c  # round r − 1's shape, flown on block r
+        if r >= 2:  # round r − 1's shape, flown on block r
+            rounds[-2]["held_out_coverage_95"] = c
+            rounds[-2]["held_out_coverage_95_at_decision"] = rounds[-1]["coverage_95_at_decision"]
             held = [x["held_out_coverage_95"] for x in rounds[:-1]]
             near = abs(held[-1] - NOMINAL) <= settings.tolerance
             if near or (len(held) >= 2 and abs(held[-1] - held[-2]) < settings.tolerance):
                 break
     measured = [x for x in rounds if "held_out_coverage_95" in x]
-    if measured:  # the nearest to 95 %; on a tie the later
-        best = min(measured[::-1], key=lambda x: abs(x["held_out_coverage_95"] - NOMINAL))
+    if measured:  # the nearest to 95 %, over all plans and at the decision; on a tie the later
+        best = min(measured[::-1], key=_miss)
         cal = dataclasses.replace(cal, shape=shapes[best["round"] - 1])
         best["chosen"] = True
         echo(
             f"chosen     round {best['round']}'s shape: held-out 95 % coverage "
-            f"{best['held_out_coverage_95']:.3f}"
+            f"{best['held_out_coverage_95']:.3f} over all plans, "
+            f"{best['held_out_coverage_95_at_decision']:.3f} at the decision"
         )
     return cal, rounds
+
+
+def _miss(entry: dict[str, Any]) -> float:
+    """How far a round's shape covered from 95 % on held-out seeds: over all deciding plans
+    and at the decision (the risk check's own bound), summed."""
+    return abs(entry["held_out_coverage_95"] - NOMINAL) + abs(
+        entry["held_out_coverage_95_at_decision"] - NOMINAL
+    )
 
 
 def _round(fly: _Flights, flown_with: Path, settings: FitSettings, r: int) -> dict[str, Any]:

@@ -89,16 +89,17 @@ class ResidualShape:
             raise ValueError(f"{u.size} residuals are too few for {bins} horizon bins")
         edges = np.quantile(h, np.linspace(0.0, 1.0, bins + 1))
         which = np.clip(np.searchsorted(edges, h, side="right") - 1, 0, bins - 1)
-        centres, rows = [], []
+        groups: list[np.ndarray] = []  # the residuals' masks, one per bin kept
         for b in range(bins):
             sel = which == b
             if not sel.any():
                 continue
-            centre = float(np.median(h[sel]))
-            if centres and centre <= centres[-1]:
-                continue  # ties in the horizons: keep the bins strictly increasing
-            centres.append(centre)
-            rows.append(tuple(float(x) for x in np.quantile(u[sel], levels)))
+            if groups and _centre(h[sel]) <= _centre(h[groups[-1]]):
+                groups[-1] = groups[-1] | sel  # tied horizons (to the file's 1 ms): one bin
+            else:
+                groups.append(sel)
+        centres = [_centre(h[g]) for g in groups]
+        rows = [tuple(float(x) for x in np.quantile(u[g], levels)) for g in groups]
         return cls(tuple(centres), tuple(levels), tuple(rows), int(u.size))
 
     # -- numpy ------------------------------------------------------------------------------
@@ -178,3 +179,8 @@ class ResidualShape:
             int(d.get("samples", 0)),
             cls.from_dict(d["decision"]) if d.get("decision") is not None else None,
         )
+
+
+def _centre(horizon_s: np.ndarray) -> float:
+    """A bin's horizon: the median of its plans', to the 1 ms the file keeps."""
+    return round(float(np.median(horizon_s)), 3)
