@@ -71,6 +71,7 @@ from rdv_sumo.worlds.registry import WORLDS
 
 FIRST_EVALUATION_SEED = 1000
 NOMINAL = 0.95  # the bound's level the rounds are judged by
+FIT_VERSION = 2  # bump when a stage computes otherwise: no work folder of before is read back
 
 
 class FitError(UserError):
@@ -216,7 +217,12 @@ def fit(
     target = out or explicit_path(scenario) or cache_path(scenario, world)
     # one work folder per traffic, settings and scenario changes: a stage is read back only
     # by the fit that made it
-    what = {"key": key, "settings": _settings(settings), "overrides": overrides}
+    what = {
+        "key": key,
+        "settings": _settings(settings),
+        "overrides": overrides,
+        "fit_version": FIT_VERSION,
+    }
     run_key = hashlib.sha256(json.dumps(jsonable(what), sort_keys=True).encode()).hexdigest()
     folder = work or cache_dir("fits") / f"{world.network_path.name.split('.')[0]}-{run_key[:16]}"
     stages = _Stages(folder, echo)
@@ -243,7 +249,10 @@ def fit(
     write_calibration(target, cal)
     echo(f"written    {target}")
 
-    evaluation = stages.run("evaluate", lambda: _evaluate(fly, target, settings.eval_seeds))
+    # named by what it flies: a file fitted again is evaluated again
+    flown = json.dumps({"spread": cal.to_dict()["spread"], "shape": cal.to_dict()["shape"]})
+    name = f"evaluate-{hashlib.sha256(flown.encode()).hexdigest()[:12]}"
+    evaluation = stages.run(name, lambda: _evaluate(fly, target, settings.eval_seeds, name))
     report["stages"]["evaluate"] = evaluation.pop("wall_s")
     report["evaluation"] = evaluation
     report["evaluation_seeds"] = _text(settings.eval_seeds)
@@ -253,9 +262,9 @@ def fit(
     return FitResult(read_calibration(target), target, report)
 
 
-def _evaluate(fly: _Flights, target: Path, seeds: range) -> dict[str, Any]:
+def _evaluate(fly: _Flights, target: Path, seeds: range, name: str) -> dict[str, Any]:
     """The written file flown on the evaluation seeds: scores and outcomes."""
-    fc, outcomes = fly(target, seeds, "evaluate")
+    fc, outcomes = fly(target, seeds, name)
     if fc is None:  # every car left its route before a plan could be scored
         empty = {"all_plans": {}, "at_decision": {}, "by_horizon_tercile": []}
         return {"runs": sum(outcomes.values()), **empty, "outcomes": outcomes}
