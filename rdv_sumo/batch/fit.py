@@ -215,18 +215,8 @@ def fit(
     world = _world(scenario)
     key = calibration_key(scenario, world)
     target = out or explicit_path(scenario) or cache_path(scenario, world)
-    # one work folder per traffic, settings and scenario changes: a stage is read back only
-    # by the fit that made it
-    what = {
-        "key": key,
-        "settings": _settings(settings),
-        "overrides": overrides,
-        "fit_version": FIT_VERSION,
-    }
-    run_key = hashlib.sha256(json.dumps(jsonable(what), sort_keys=True).encode()).hexdigest()
-    folder = work or cache_dir("fits") / f"{world.network_path.name.split('.')[0]}-{run_key[:16]}"
-    stages = _Stages(folder, echo)
-    stages.claim(what)
+    stages = _work_folder(world, key, settings, overrides, work, echo)
+    folder = stages.folder
     echo(f"fit        {scenario.source} on {world.network_path.name}; work folder {folder}")
     start = time.perf_counter()
     report: dict[str, Any] = {"stages": {}}
@@ -260,6 +250,29 @@ def fit(
     cal = dataclasses.replace(cal, meta={**cal.meta, "evaluation": evaluation})
     write_calibration(target, cal)
     return FitResult(read_calibration(target), target, report)
+
+
+def _work_folder(
+    world: Any,
+    key: str,
+    settings: FitSettings,
+    overrides: dict[str, Any],
+    work: Path | None,
+    echo: Callable[[str], None],
+) -> _Stages:
+    """One work folder per traffic, settings, scenario changes and fit version (`work`, or
+    in the user cache): a stage is read back only by the fit that made it."""
+    what = {
+        "key": key,
+        "settings": _settings(settings),
+        "overrides": overrides,
+        "fit_version": FIT_VERSION,
+    }
+    run_key = hashlib.sha256(json.dumps(jsonable(what), sort_keys=True).encode()).hexdigest()
+    stem = world.network_path.name.split(".")[0]
+    stages = _Stages(work or cache_dir("fits") / f"{stem}-{run_key[:16]}", echo)
+    stages.claim(what)
+    return stages
 
 
 def _evaluate(fly: _Flights, target: Path, seeds: range, name: str) -> dict[str, Any]:
