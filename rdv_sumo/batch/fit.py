@@ -240,7 +240,8 @@ def fit(
     echo(f"written    {target}")
 
     # named by what it flies: a file fitted again is evaluated again
-    flown = json.dumps({"spread": cal.to_dict()["spread"], "shape": cal.to_dict()["shape"]})
+    d = cal.to_dict()
+    flown = json.dumps({"spread": d["spread"], "shape": d["shape"]})
     name = f"evaluate-{hashlib.sha256(flown.encode()).hexdigest()[:12]}"
     evaluation = stages.run(name, lambda: _evaluate(fly, target, settings.eval_seeds, name))
     report["stages"]["evaluate"] = evaluation.pop("wall_s")

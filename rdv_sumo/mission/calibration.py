@@ -73,8 +73,9 @@ class CalibrationFileError(ScenarioError):
 
 
 def _file_sha256(path: str) -> str:
+    """A file's SHA-256, cached per file version (`network_sha256` hashes any file)."""
     p = pathlib.Path(path)
-    return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else f"missing:{p.name}"
+    return network_sha256(p) if p.is_file() else f"missing:{p.name}"
 
 
 def traffic_key(scenario: Scenario, world: Any) -> dict[str, Any]:

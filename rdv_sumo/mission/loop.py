@@ -469,10 +469,9 @@ class Mission:
         self._flights[phase](plan, t, st)
         # The row is the state at the start of the step, when obs was taken and plan made,
         # and the phase the step was flown in.
-        deciding = st.decision_time is None or st.decision_time == t
         self._log.append(self._row(t, obs, plan, rho, phase.value, uas_prev, energy_prev))
-        if deciding and plan is not None and plan.ok:
-            st.scored_until_s = max(st.scored_until_s, t + self._log[-1].t1_s + self._log[-1].t2_s)
+        if c.end_when_scored:
+            self._note_scored(t, plan, st)
         self._last_step_plan = plan
         self._render(plan, phase, st)
         self._k += 1  # the step [t, t + T_s] has been flown
@@ -485,6 +484,14 @@ class Mission:
             if t >= st.scored_until_s:
                 st.go(Phase.DONE, "cut: every deciding plan can be scored", outcome="cut")
         return st.phase is not Phase.DONE
+
+    def _note_scored(self, t: float, plan: Plan | None, st: _State) -> None:
+        """`end_when_scored`: how long the log must run for this step's plan to be scored,
+        when it is a deciding plan or the decision's (its row is the log's last)."""
+        deciding = st.decision_time is None or st.decision_time == t
+        if deciding and plan is not None and plan.ok:
+            row = self._log[-1]
+            st.scored_until_s = max(st.scored_until_s, t + row.t1_s + row.t2_s)
 
     def _plan(self, obs: Observation, t: float, st: _State) -> tuple[Plan | None, float]:
         """This step's planning, by the phase it starts in: (the plan it made, ρ in J).  A
