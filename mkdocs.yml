@@ -8,6 +8,7 @@ nav:
   - Your own network and demand: demand.md
   - The method: method.md
   - Risk and calibration: risk-and-calibration.md
+  - Route changes: route-changes.md
   - Fleets: fleets.md
   - Batches and profiles: batch.md
   - Network-wide history: history.md

@@ -283,6 +283,7 @@ class RendezvousPlanner:
         self.spread = spread or ProcessSpread()
         self.worst_case = worst_case
         self.shape = shape
+        self._compiler = compiler
         self._variance_weight = config.variance_weight if config.variant.variance_cost else 0.0
         layout = param_layout(basis_dim, path.table.size, psi.table.size)
         self._n_head = param_layout(basis_dim).size  # p without the tables: the blocks first
@@ -738,6 +739,26 @@ class RendezvousPlanner:
         fork._buffer_bounds = None
         fork.reset()
         return fork
+
+    def on_route(self, path: Path, psi: Psi) -> RendezvousPlanner:
+        """This planner on another route and profile (the car changed route): a `fork` when
+        their tables have this problem's sizes (no compile mid-mission), else a planner built
+        anew with the same settings.  The warm start is forgotten either way."""
+        try:
+            return self.fork(self.uas, path, psi)
+        except ValueError:  # tables of other sizes
+            return RendezvousPlanner(
+                self.config,
+                self.uas,
+                path,
+                psi,
+                self.dim,
+                self.confidence_z,
+                self.spread,
+                self.worst_case,
+                self.shape,
+                self._compiler,
+            )
 
     def _write_tables(self) -> None:
         """Write the route's and Ψ's tables that `fork` left for the first solve into p (the

@@ -70,3 +70,19 @@ class TabulatedProfile:
 
     def std(self, t_s: np.ndarray | float) -> np.ndarray:
         return np.interp(t_s, self.t_s, self._std)
+
+
+def splice_profiles(
+    before: TabulatedProfile, after: TabulatedProfile, at_s: float
+) -> TabulatedProfile:
+    """`before` until `at_s` (s), `after` from then on: the history of a car whose route
+    changed at `at_s`, so that what was learned before keeps the speeds it was learned with."""
+    keep = before.t_s < at_s
+    then = after.t_s >= at_s
+    t = np.concatenate([before.t_s[keep], [at_s], after.t_s[then]])
+    mean = np.concatenate([before.mean_mps[keep], after.mean([at_s]), after.mean_mps[then]])
+    std = np.concatenate(
+        [before.std(before.t_s[keep]), after.std([at_s]), after.std(after.t_s[then])]
+    )
+    t, first = np.unique(t, return_index=True)  # `at_s` may be a sample of `after` already
+    return TabulatedProfile(t, mean[first], std[first])

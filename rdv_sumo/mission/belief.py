@@ -71,6 +71,15 @@ class CarBelief:
             self._regression.update(h, speed_mps)
             self._samples.append((h, speed_mps))
 
+    def on_route(self, path: Path, profile: HistoricalProfile) -> None:
+        """The car changed route: from now on its lane is read on `path` and its samples
+        against `profile` (the history spliced at the change); what was observed before is
+        learned first, against what it was observed with."""
+        self._catch_up()
+        _ = self.lateral_m  # the offsets measured so far, on the old route
+        self._lane_obs.clear()
+        self.path, self.profile = path, profile
+
     @property
     def regression(self) -> BayesianLinearRegression:
         """The regression, having learned every sample observed so far."""

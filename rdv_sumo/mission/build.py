@@ -32,6 +32,7 @@ from rdv_sumo.mission.profiles import (
     spread_for_mission,
 )
 from rdv_sumo.mission.records import MissionSummary
+from rdv_sumo.mission.reroute import make_rerouter
 from rdv_sumo.mission.run_files import run_files
 from rdv_sumo.mission.scenario import Scenario
 from rdv_sumo.worlds.base import World, WorldError
@@ -177,6 +178,7 @@ def build_mission(scenario: Scenario, world: World, profile: HistoricalProfile) 
         scenario.mission,
         theta_var_m2=scenario.measurement.position_noise_std_m**2,
         noise_scale=make_noise_scale(scenario),
+        rerouter=make_rerouter(scenario, world, lambda p: make_mission_psi(scenario, p)),
     )
 
 

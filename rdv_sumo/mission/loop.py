@@ -52,6 +52,13 @@ from rdv_sumo.mission.belief import CarBelief
 from rdv_sumo.mission.records import MissionSummary, Outcome, StepRecord, finite_or_none
 from rdv_sumo.worlds.base import Observation, World
 
+Rerouter = Callable[
+    [Observation, RendezvousPlanner, HistoricalProfile],
+    tuple[RendezvousPlanner, HistoricalProfile],
+]
+"""(the observation after the change, the planner and history so far) → the planner and
+history on the world's new route (`mission.reroute.make_rerouter`)."""
+
 
 class Phase(StrEnum):
     """Where a mission is.  A string enum: `Phase.LANDING == "landing"`, and logs hold the
@@ -104,6 +111,11 @@ class MissionConfig:
             every deciding plan and of the decision's.  What was flown until then is the
             same; what follows (the rendezvous, the landing) is not simulated.  For the
             fitting rounds of `rdv-sumo fit`, which read only those forecasts.
+        reroute: What a change of the car's route does.  `replan`: plan on the new route
+            from where the car is (its path, its history spliced in, the regression's
+            weights and noise kept: they describe the driver, not the road), before the
+            decision and after it; `abort`: abort before the decision, give up after it
+            (the baseline).  A mission that cannot re-plan (no re-planner) aborts.
     """
 
     time_step_s: float = 1.0
@@ -114,8 +126,9 @@ class MissionConfig:
     commit_course: Literal["replan", "hold"] = "replan"
     time_reserve_s: float = 10.0
     end_when_scored: bool = False
+    reroute: Literal["replan", "abort"] = "replan"
 
-    __optional__ = ("commit_course", "time_reserve_s", "end_when_scored")
+    __optional__ = ("commit_course", "time_reserve_s", "end_when_scored", "reroute")
 
     def __post_init__(self) -> None:
         if self.time_step_s <= 0 or self.max_duration_s <= 0:
@@ -133,6 +146,10 @@ class MissionConfig:
             raise ValueError(
                 f"commit_course must be 'replan' (the paper: re-solve the OCP with t1 = 0) or "
                 f"'hold' (get ahead of the bound and wait), not {self.commit_course!r}"
+            )
+        if self.reroute not in ("replan", "abort"):
+            raise ValueError(
+                f"reroute must be 'replan' (plan on the new route) or 'abort', not {self.reroute!r}"
             )
 
 
@@ -167,6 +184,7 @@ class _State:
     decision_trigger: str | None = None  # "t1" (t₁ ≤ ε) or "look_ahead"
     hold: HoldCourse | None = None  # the committed course when it waits for the car
     scored_until_s: float = -math.inf  # the latest planned rendezvous of a deciding plan
+    route_changed_s: float | None = None  # when the car's route first changed (mission s)
 
     def go(
         self,
@@ -247,11 +265,16 @@ class Mission:
         theta_var_m2: float = 0.0,
         noise_scale: NoiseScale | None = None,
         belief: CarBelief | None = None,
+        rerouter: Rerouter | None = None,
     ) -> None:
         """`noise_scale`: the calibrated model's learned noise (None: the paper's, assumed).
         `belief`: the car's belief when it is shared with other agents (it then learns outside
-        the mission, once per step; `regression` and `noise_scale` are its own)."""
+        the mission, once per step; `regression` and `noise_scale` are its own).
+        `rerouter`: the planner and history for the car's new route when it changes route
+        (`mission.reroute`); None: a route change aborts."""
         self.world = world
+        self.rerouter = rerouter
+        self._route_version = 0  # the route the planner plans on (the observations' count)
         self.planner = planner
         self._owns_belief = belief is None  # then it learns in `observe`
         if belief is None:
@@ -463,6 +486,8 @@ class Mission:
         t = self._k * ts
         car_prev = np.asarray(obs.car_xy_m, dtype=float)
         self._paper_var_m2 = math.nan  # set by a deciding step's plan
+        if obs.route_version != self._route_version:
+            self._route_changed(obs, t, st)
         plan, rho = self._plan(obs, t, st)
         # The phase the step is flown in: the one its planning ended in.
         phase, uas_prev, energy_prev = st.phase, self.uas.position_m.copy(), self.uas.energy_J
@@ -484,6 +509,34 @@ class Mission:
             if t >= st.scored_until_s:
                 st.go(Phase.DONE, "cut: every deciding plan can be scored", outcome="cut")
         return st.phase is not Phase.DONE
+
+    def _route_changed(self, obs: Observation, t: float, st: _State) -> None:
+        """The car is on another route (`MissionConfig.reroute`): plan on it, or abort before
+        the decision and give up after it.  Landing and aborting drones fly on."""
+        self._route_version = obs.route_version
+        if st.route_changed_s is None:
+            st.route_changed_s = t
+        if st.phase not in (Phase.DECIDING, Phase.COMMITTED, Phase.PURSUING):
+            return
+        if self.config.reroute == "replan" and st.phase is Phase.PURSUING:
+            return  # pursuit reads the car on the world's path, the new route
+        if self.config.reroute == "replan" and self.rerouter is not None:
+            self.planner, self.profile = self.rerouter(obs, self.planner, self.profile)
+            self.belief.on_route(self.world.path, self.profile)
+            self._aim_theta_m = None
+            st.hold = None
+            return
+        why = (
+            f"route changed: the car took another route ahead at θ = {obs.theta_meas_m:.0f} m "
+            + ("([mission] reroute = 'abort')" if self.rerouter is not None else "(no re-planner)")
+        )
+        if st.phase is Phase.PURSUING:
+            st.abort(t, why, [])
+        elif st.phase is Phase.DECIDING:
+            legs = self._abort_legs(st.last_plan, st.flown_since_plan) if st.last_plan else []
+            st.abort(t, why, legs)
+        else:
+            st.give_up(why)
 
     def _note_scored(self, t: float, plan: Plan | None, st: _State) -> None:
         """`end_when_scored`: how long the log must run for this step's plan to be scored,
@@ -908,6 +961,7 @@ class Mission:
             world_time_offset_s=st.world_t0,
             confidence_z=self.risk.confidence_z,
             decision_trigger=st.decision_trigger,
+            route_changed_s=st.route_changed_s,
             residual_shape=self.planner.shape.to_dict() if self.planner.shape else None,
         )
         posteriors = {"final": self.regression.posterior}
@@ -957,6 +1011,7 @@ class Mission:
             solver_status=plan.status if plan else "",
             solve_time_ms=plan.solve_time_s * 1e3 if plan else nan,
             **_plan_columns(plan),
+            route_version=obs.route_version,
         )
 
 

@@ -41,6 +41,7 @@ from rdv_sumo.history.network_make import (
 )
 from rdv_sumo.mission.scenario import Scenario, ScenarioError, file_of_scenario
 from rdv_sumo.shipped import cache_dir, shipped_dir
+from rdv_sumo.worlds.base import Observation
 from rdv_sumo.worlds.sumo.install import sumo_version
 
 
@@ -183,23 +184,39 @@ def compose_for_world(
     table: NetworkTable,
     geometry: Any = None,
     depart_time_s: float | None = None,
+    *,
+    under_way: Observation | None = None,
 ) -> TabulatedProfile:
     """θ̇_h(t) of the world's route (or `geometry`) from the table, for a car departing at
-    `depart_time_s` (default the missions' `[sumo] warmup_s`)."""
+    `depart_time_s` (default the missions' `[sumo] warmup_s`); or, given `under_way`, from
+    where that observation has the car (measured θ and speed, its clocks)."""
     from rdv_sumo.worlds.sumo.world import depart_theta_m
 
     geometry = world.geometry if geometry is None else geometry
     cfg = scenario.world_config
-    composed = compose_route_profile(
-        geometry,
-        table,
-        depart_time_s=float(cfg.warmup_s if depart_time_s is None else depart_time_s),
-        depart_theta_m=depart_theta_m(geometry),
-        fallback=world.default_profile(geometry),
-        depart_speed_mps=cfg.target.depart_speed_mps,
-        accel_mps2=cfg.drivers.accel_mps2,
-        clock_offset_s=world.time_step_s,
-    )
+    if under_way is None:
+        start = dict(
+            depart_time_s=float(cfg.warmup_s if depart_time_s is None else depart_time_s),
+            depart_theta_m=depart_theta_m(geometry),
+            fallback=world.default_profile(geometry),
+            depart_speed_mps=cfg.target.depart_speed_mps,
+            clock_offset_s=world.time_step_s,
+        )
+    else:
+        speed = max(under_way.theta_dot_meas_mps, 0.0)
+        start = dict(
+            depart_time_s=under_way.world_time_s,
+            depart_theta_m=under_way.theta_meas_m,
+            fallback=world.default_profile(
+                geometry,
+                from_theta_m=under_way.theta_meas_m,
+                speed_mps=speed,
+                car_time_s=under_way.car_time_s,
+            ),
+            depart_speed_mps=speed,
+            clock_offset_s=under_way.car_time_s,
+        )
+    composed = compose_route_profile(geometry, table, accel_mps2=cfg.drivers.accel_mps2, **start)
     return composed.profile
 
 

@@ -39,6 +39,7 @@ class MissionSummary:
     final_position_m: tuple[float, float] | None = None
     confidence_z: float | None = None  # the bound the risk check used: mean ± z·sd
     decision_trigger: str | None = None  # "t1" (t₁ ≤ ε) or "look_ahead"
+    route_changed_s: float | None = None  # when the mission first saw the car's route change
     # the calibrated model's residual quantiles (`ResidualShape.to_dict`): the bound and the
     # predictive CDF were read from them; absent for a Gaussian prediction
     residual_shape: dict[str, Any] | None = None
@@ -105,6 +106,7 @@ class StepRecord:
     wp3_y_m: float
     wp4_x_m: float
     wp4_y_m: float
+    route_version: int = 0  # the car's route changes so far (its observation's)
 
 
 def finite_or_none(x: float | None) -> float | None:

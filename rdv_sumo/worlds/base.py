@@ -24,6 +24,9 @@ class Observation:
     car_xy_m is the true position (SUMO's, in its lane), car_xy_meas_m the measured one.
     car_active: False once the car has left the route (arrived, teleported, removed); then
     `event` says which and the θ fields hold the last known values.
+    route_version: how many times the car's route has changed (0: the route it started on,
+    known in advance); `route_ahead` its edges from the one the car is on (a world of edges).
+    After a change the world's `path` is the new route, θ continuing along it.
     """
 
     world_time_s: float
@@ -36,6 +39,8 @@ class Observation:
     car_active: bool = True
     event: str = ""
     car_xy_meas_m: tuple[float, float] | None = None  # as the UAS measures it (GNSS), m
+    route_version: int = 0
+    route_ahead: tuple[str, ...] = ()
 
 
 class World(Protocol):

@@ -1,11 +1,19 @@
 """One tracked car in a running SUMO simulation: its subscription, where it is on its route
 (θ, θ̇), what the UAS measures of it, and whether it has left the route (arrived, teleported,
 removed).  The SUMO world tracks one; the fleet world tracks many in the same simulation.
+
+Route changes.  SUMO gives a replaced route a new route id, so the subscription's route id
+says when to look: the route has *changed* when the edges ahead differ (a rerouting that
+finds the same way is none).  With a `rebuild` function the car then follows its new route:
+the path is the edges driven so far and the new edges ahead, so θ runs on without a jump, and
+the route version counts up.  Without one, a car off its route is dead-reckoned along the old
+route by its odometer.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -22,6 +30,7 @@ SUBSCRIPTION = (
     tc.VAR_LANE_ID,
     tc.VAR_LANEPOSITION,
     tc.VAR_POSITION,
+    tc.VAR_ROUTE_ID,
 )
 
 
@@ -38,8 +47,15 @@ class TrackedCar:
         measurement: MeasurementModel,
         noise_rng: np.random.Generator,
         xy_noise_rng: np.random.Generator,
+        rebuild: Callable[[tuple[str, ...]], RouteGeometry] | None = None,
     ) -> None:
+        """`rebuild`: the geometry of a route's edges, to follow a changed route (see the
+        module docstring); None keeps the first route."""
         self.vehicle_id = vehicle_id
+        self.rebuild = rebuild
+        self.route_version = 0
+        self._route_id: str | None = None  # SUMO's id of the route the geometry follows
+        self._ahead: tuple[int, int, tuple[str, ...]] = (-1, -1, ())  # version, index, edges
         self.geometry = geometry
         self.measurement = measurement
         self.tracker = RouteTracker(geometry)
@@ -89,6 +105,7 @@ class TrackedCar:
             )
             return self.last
         res = self._subscription(sim, results)
+        self._follow_route(sim, res[tc.VAR_ROUTE_ID])
         theta, scale = self.tracker.locate(
             res[tc.VAR_LANE_ID], res[tc.VAR_LANEPOSITION], res[tc.VAR_DISTANCE]
         )
@@ -110,8 +127,41 @@ class TrackedCar:
             theta_dot_meas_mps=float(theta_dot_meas),
             car_xy_m=(float(x), float(y)),
             car_xy_meas_m=(float(x + ex), float(y + ey)),
+            route_version=self.route_version,
+            route_ahead=self.route_ahead,
         )
         return self.last
+
+    @property
+    def route_ahead(self) -> tuple[str, ...]:
+        """The route's edges from the one the car is on (made once per edge and route)."""
+        version, index, edges = self._ahead
+        if version != self.route_version or index != self.tracker.index:
+            edges = self.geometry.edges[self.tracker.index :]
+            self._ahead = (self.route_version, self.tracker.index, edges)
+        return edges
+
+    def _follow_route(self, sim: Any, route_id: str) -> None:
+        """Follow the car onto a changed route (see the module docstring)."""
+        if route_id == self._route_id:
+            return
+        first, self._route_id = self._route_id is None, route_id
+        if first or self.rebuild is None:
+            return
+        k = self.tracker.index
+        ahead = tuple(sim.vehicle.getRoute(self.vehicle_id))[
+            sim.vehicle.getRouteIndex(self.vehicle_id) :
+        ]
+        if ahead == self.geometry.edges[k:]:
+            return
+        if not ahead or ahead[0] != self.geometry.edges[k]:
+            raise WorldError(
+                f"car {self.vehicle_id!r} was given a route that does not start on its edge "
+                f"{self.geometry.edges[k]!r}: {ahead[:3]}…"
+            )
+        self.geometry = self.rebuild(self.geometry.edges[:k] + ahead)
+        self.tracker = RouteTracker(self.geometry, k, self.tracker.last_fix)
+        self.route_version += 1
 
     def forget_if_removed(self, sim: Any, vehicle_ids: Any = None) -> bool:
         """True (and the subscription dropped) when the car has vanished from SUMO;

@@ -174,6 +174,70 @@ class DriverConfig:
 
 
 @dataclass(frozen=True)
+class DetourConfig:
+    """A scripted route change of the target car (`[[sumo.target.detour]]`): at `at_s` the car
+    is sent through `via_edge` and then on to its destination, or to the new destination
+    `to_edge`, by SUMO's router on the current travel times.  A detour falling while the car
+    is inside a junction waits for the next edge.
+
+    Attributes:
+        at_s: When, s after the target car departs. Range [0, 86400].
+        via_edge: Edge id the car is sent through before it goes on to its destination.
+        to_edge: Edge id of the car's new destination, instead of `via_edge`.
+    """
+
+    at_s: float
+    via_edge: str | None = None
+    to_edge: str | None = None
+
+    def __post_init__(self) -> None:
+        t = "sumo.target.detour"
+        _check_range(t, "at_s", self.at_s, 0.0, 86400.0)
+        if (self.via_edge is None) == (self.to_edge is None):
+            raise ValueError(f"{t}: give via_edge or to_edge (one of them)")
+        edge = self.via_edge if self.via_edge is not None else self.to_edge
+        if not (isinstance(edge, str) and edge):
+            raise ValueError(f"{t}: the edge must be a non-empty edge id, got {edge!r}")
+
+    @property
+    def edge(self) -> str:
+        """The edge the detour names."""
+        return self.via_edge if self.via_edge is not None else str(self.to_edge)
+
+
+@dataclass(frozen=True)
+class ClosureConfig:
+    """Road closures ahead of the target car (`[sumo.closures]`), seeded by the mission seed:
+    each closes every lane of one edge of the car's route for cars, at a time drawn in `at_s`
+    and on an edge whose start lies `ahead_m` ahead of the car then (never the edge it is on,
+    the next one or its destination); SUMO then routes the car, and every other car whose
+    route used the edge, around it on the current travel times.  An edge the car could not
+    get around is not closed (the next one in the range is tried).
+
+    Attributes:
+        count: How many closures, one after the other. Range [0, 10].
+        at_s: When each closure comes, s after the target car departs: [earliest, latest].
+        ahead_m: How far ahead of the car the closed edge starts, m: [nearest, farthest].
+    """
+
+    count: int = 0
+    at_s: tuple[float, float] = (20.0, 60.0)
+    ahead_m: tuple[float, float] = (200.0, 800.0)
+
+    def __post_init__(self) -> None:
+        _as_tuples(self)
+        t = "sumo.closures"
+        _check_range(t, "count", self.count, 0, 10)
+        for name, high in (("at_s", 86400.0), ("ahead_m", 1e5)):
+            pair = getattr(self, name)
+            if not (isinstance(pair, tuple) and len(pair) == 2):
+                raise ValueError(f"{t}.{name} must be [low, high], got {pair!r}")
+            _check_range(t, f"{name}[0]", pair[0], 0.0, high)
+            _check_range(t, f"{name}[1]", pair[1], 0.0, high)
+            _check_order(t, f"{name}[0]", f"{name}[1]", pair[0], pair[1])
+
+
+@dataclass(frozen=True)
 class TargetConfig:
     """The ride-share car the UAS meets, and how its route is chosen.
 
@@ -203,6 +267,11 @@ class TargetConfig:
         depart_jitter_s: The car departs at warmup_s + a seeded uniform offset in [0,
             depart_jitter_s), on the step grid, s: missions then meet the traffic lights at every
             phase, as real cars do.
+        detour: Scripted route changes (`[[sumo.target.detour]]`: when and where to), in the
+            order of their times.
+        reroute_period_s: Every this many s after its departure, SUMO's router looks for a
+            faster way to the car's destination on the current travel times, as a navigation
+            app does (0: never). Range [0, 3600].
     """
 
     origin_edge: str | None = None
@@ -218,10 +287,17 @@ class TargetConfig:
     depart_speed_mps: float = 0.0
     max_depart_wait_s: float = 120.0
     depart_jitter_s: float = 0.0
+    detour: tuple[DetourConfig, ...] = ()
+    reroute_period_s: float = 0.0
 
     def __post_init__(self) -> None:
         _as_tuples(self)
         t = "sumo.target"
+        if not all(isinstance(d, DetourConfig) for d in self.detour):
+            raise ValueError(f"{t}.detour must be a list of tables with at_s and an edge")
+        times = [d.at_s for d in self.detour]
+        if times != sorted(times):
+            raise ValueError(f"{t}.detour: list the detours in the order of their at_s")
         for end in ("origin", "destination"):
             edge, lonlat = getattr(self, f"{end}_edge"), getattr(self, f"{end}_lonlat")
             if edge is not None and lonlat is not None:
@@ -260,6 +336,7 @@ class TargetConfig:
         _check_range(t, "depart_speed_mps", self.depart_speed_mps, 0.0, 70.0)
         _check_range(t, "max_depart_wait_s", self.max_depart_wait_s, 0.0, 86400.0, low_open=True)
         _check_range(t, "depart_jitter_s", self.depart_jitter_s, 0.0, 3600.0)
+        _check_range(t, "reroute_period_s", self.reroute_period_s, 0.0, 3600.0)
 
     @property
     def has_origin(self) -> bool:
@@ -287,6 +364,7 @@ class SumoWorldConfig:
         demand: `[sumo.demand]`: background traffic.
         drivers: `[sumo.drivers]`: the vType distribution.
         target: `[sumo.target]`: the target car's route and driver.
+        closures: `[sumo.closures]`: road closures ahead of the target car (none by default).
         config: A SUMO configuration (.sumocfg) whose net-file, route-files and additional-files
             the scenario uses (paths in it relative to it); the scenario's step, begin and
             warm-up win, and where the .sumocfg differs loading warns with both values. The
@@ -303,6 +381,7 @@ class SumoWorldConfig:
     demand: DemandConfig = field(default_factory=DemandConfig)
     drivers: DriverConfig = field(default_factory=DriverConfig)
     target: TargetConfig = field(default_factory=TargetConfig)
+    closures: ClosureConfig = field(default_factory=ClosureConfig)
     config: str | None = None
     additional_files: tuple[str, ...] = ()
 
@@ -324,6 +403,7 @@ class SumoWorldConfig:
             ("demand", DemandConfig),
             ("drivers", DriverConfig),
             ("target", TargetConfig),
+            ("closures", ClosureConfig),
         ):
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(
@@ -392,7 +472,9 @@ def prepare_table(
 @dataclass(frozen=True)
 class SumoReport:
     """A SUMO run's entries in a mission summary: the network, SUMO's clock at the end (s) and
-    version, the route (m, edge ids) and the target car's departure (s) and speed factor."""
+    version, the route (m, edge ids; the last one driven, after any route change), the target
+    car's departure (s) and speed factor, how many times its route changed and the edges that
+    `[sumo.closures]` closed."""
 
     network: str
     sumo_time_s: float
@@ -402,3 +484,5 @@ class SumoReport:
     route_destination_edge: str
     target_depart_time_s: float | None
     target_speed_factor: float
+    reroutes: int = 0
+    closed_edges: tuple[str, ...] = ()

@@ -456,10 +456,27 @@ class RouteTracker:
     in driving order.
     """
 
-    def __init__(self, geometry: RouteGeometry) -> None:
+    def __init__(
+        self,
+        geometry: RouteGeometry,
+        start_index: int = 0,
+        last: tuple[float, float, float] | None = None,
+    ) -> None:
+        """`start_index`: the route index the car is at (a route changed under way keeps the
+        edges driven); `last`: the previous tracker's last fix, to dead-reckon from."""
         self._g = geometry
-        self._index = 0
-        self._last: tuple[float, float, float] | None = None  # θ, odometer, scale
+        self._index = start_index
+        self._last = last  # θ, odometer, scale
+
+    @property
+    def index(self) -> int:
+        """The route index of the edge the car is on (or has just left, inside a junction)."""
+        return self._index
+
+    @property
+    def last_fix(self) -> tuple[float, float, float] | None:
+        """(θ, odometer, scale) of the last `locate`."""
+        return self._last
 
     def locate(self, lane_id: str, lane_pos_m: float, odometer_m: float) -> tuple[float, float]:
         """(θ (m), scale) where scale = dθ / d(lane position); θ̇ = speed · scale."""

@@ -74,6 +74,13 @@ from rdv_sumo.worlds.sumo.route import (
     choose_route,
     walk_profile,
 )
+from rdv_sumo.worlds.sumo.route_changes import (
+    apply_detour,
+    check_detours,
+    close_edge_ahead,
+    draw_closures,
+    reroute_by_travel_time,
+)
 
 __all__ = ["DemandConfig", "DriverConfig", "SumoWorld", "SumoWorldConfig", "TargetConfig"]
 
@@ -83,6 +90,7 @@ _VEHICLE_LENGTH_M = 5.0  # SUMO's default passenger car; departPos "base" puts i
 _POSITION_EPS_M = 0.1  # SUMO inserts "base" vehicles this far beyond their length
 # Independent random streams derived from the one mission seed.
 _STREAM_DRIVERS, _STREAM_ROUTE, _STREAM_NOISE, _STREAM_XY_NOISE, _STREAM_DEPART = 1, 2, 3, 4, 5
+_STREAM_CLOSURES = 6
 
 _running: weakref.ref[SumoWorld] | None = None  # libsumo holds one simulation per process
 
@@ -134,6 +142,7 @@ class SumoWorld:
         self.network_path = resolve_network(config.network)
         self.network: SumoNetwork = load_network(self.network_path)
         check_user_files(self.network, config)  # before any SUMO tool runs
+        check_detours(self.network, config.target.detour)
         rng = np.random.default_rng([self.seed, _STREAM_DRIVERS])
         self.drivers: tuple[Driver, ...] = draw_drivers(config.drivers, rng)
         self.target_driver: Driver = draw_target_driver(self.drivers, config.target, rng)
@@ -152,6 +161,10 @@ class SumoWorld:
         self._view: GuiView | None = None  # sumo-gui's view while the GUI runs
         self._gui_depot_shown = False  # the view is on the route and the UAS's depot
         self._gui_log: IO[str] | None = None
+        self._detours_due = list(config.target.detour)  # in the order of their times
+        self._closures_due = self._draw_closures()
+        self.closed_edges: list[str] = []
+        self._next_reroute_s = config.target.reroute_period_s or math.inf
 
     # --- World protocol --------------------------------------------------------------------
 
@@ -217,6 +230,8 @@ class SumoWorld:
             raise WorldError("SumoWorld.step() called before reset() (or after close())")
         if self._view is not None:
             self._view.pace()
+        if self._detours_due or self._closures_due or self._next_reroute_s < math.inf:
+            self._apply_due_route_changes()
         try:
             self._sim.simulationStep()
         except Exception as exc:  # libsumo/traci TraCIException
@@ -231,20 +246,31 @@ class SumoWorld:
             self._view.follow(obs.car_xy_m)
         return obs
 
-    def default_profile(self, geometry: RouteGeometry | None = None) -> TabulatedProfile:
+    def default_profile(
+        self,
+        geometry: RouteGeometry | None = None,
+        *,
+        from_theta_m: float | None = None,
+        speed_mps: float = 0.0,
+        car_time_s: float = 0.0,
+    ) -> TabulatedProfile:
         """θ̇_h(t) from the speed limits along the route (the target car's, or `geometry`'s)
-        × the population's mean speed factor."""
+        × the population's mean speed factor, from the departure; or, given `from_theta_m`,
+        from there at `speed_mps` at car time `car_time_s` (a route changed under way)."""
         geometry = self.geometry if geometry is None else geometry
         factors = np.array([d.speed_factor for d in self.drivers])
+        if from_theta_m is None:
+            from_theta_m = depart_theta_m(geometry)
+            speed_mps, car_time_s = self.config.target.depart_speed_mps, self.time_step_s
         return walk_profile(
             geometry,
             float(factors.mean()),
             float(factors.std()),
             self.config.drivers.accel_mps2,
             self.config.drivers.decel_mps2,
-            depart_theta_m(geometry),
-            self.config.target.depart_speed_mps,
-            clock_offset_s=self.time_step_s,
+            from_theta_m,
+            speed_mps,
+            clock_offset_s=car_time_s,
         )
 
     def render(
@@ -282,6 +308,8 @@ class SumoWorld:
             route_destination_edge=self.route_edges[-1],
             target_depart_time_s=self._depart_time_or_none(),
             target_speed_factor=self.target_driver.speed_factor,
+            reroutes=self._car.route_version if self._car is not None else 0,
+            closed_edges=tuple(self.closed_edges),
         )
 
     def _depart_time_or_none(self) -> float | None:
@@ -488,14 +516,56 @@ class SumoWorld:
 
     def _insert_target(self) -> None:
         self.add_car(TARGET_ID, TARGET_TYPE)
+        self._detours_due = list(self.config.target.detour)
+        self._closures_due, self.closed_edges = self._draw_closures(), []
+        self._next_reroute_s = self.config.target.reroute_period_s or math.inf
         self._car = TrackedCar(
             TARGET_ID,
             self.geometry,
             self.measurement,
             np.random.default_rng([self.seed, _STREAM_NOISE]),
             np.random.default_rng([self.seed, _STREAM_XY_NOISE]),
+            rebuild=self._follow_route,
         )
         self._car.subscribe(self._sim)
+
+    def _follow_route(self, edges: tuple[str, ...]) -> RouteGeometry:
+        """The target car's route changed to `edges` (those driven, then the new ones): the
+        world's route and path become it."""
+        self.route_edges = edges
+        self.geometry = build_route_geometry(self.network, edges)
+        if self._view is not None:
+            self._show_route_in_gui()
+        return self.geometry
+
+    def _draw_closures(self) -> list:
+        rng = np.random.default_rng([self.seed, _STREAM_CLOSURES])
+        return draw_closures(self.config.closures, rng)
+
+    def _apply_due_route_changes(self) -> None:
+        """The periodic rerouting, scripted detours and closures whose time has come."""
+        car = self._car
+        if car is None or not car.active or math.isnan(car.depart_time_s) or car.last is None:
+            return
+        driven_s = self._time_s - car.depart_time_s
+        if driven_s >= self._next_reroute_s and reroute_by_travel_time(self._sim, TARGET_ID):
+            self._next_reroute_s += self.config.target.reroute_period_s
+        while self._detours_due and driven_s >= self._detours_due[0].at_s:
+            if not apply_detour(self._sim, TARGET_ID, self._detours_due[0]):
+                break  # inside a junction: the next step
+            self._detours_due.pop(0)
+        if self._closures_due and driven_s >= self._closures_due[0].at_s:
+            closure = self._closures_due.pop(0)
+            edge = close_edge_ahead(
+                self._sim,
+                TARGET_ID,
+                car.geometry,
+                car.tracker.index,
+                car.last.theta_true_m,
+                closure.ahead_m,
+            )
+            if edge is not None:
+                self.closed_edges.append(edge)
 
     def _wait_for_departure(self) -> None:
         """Step until SUMO has inserted the car (its first edge may be full)."""
