@@ -486,3 +486,42 @@ def test_operating_curves_count_deliveries_misses_and_failures():
         1,
     )
     assert rec["budget_J"] == 2000.0 and rec["series"] == "risk_aware"
+
+
+def test_route_changes_are_read_on_the_seeds_that_changed_before_the_decision():
+    from rdv_sumo.batch.report import format_route_changes, route_change_table
+
+    def row(case, seed, outcome, decision, decided_s, changed_s):
+        return {
+            "mission.reroute": case,
+            "seed": seed,
+            "outcome": outcome,
+            "decision": decision,
+            "decision_time_s": decided_s,
+            "route_changed_s": changed_s,
+        }
+
+    rows = pd.DataFrame(
+        [
+            row("replan", 1, "rendezvous", "proceed", 20.0, 5.0),
+            row("replan", 2, "abort", "proceed", 21.0, 9.0),  # a committed miss
+            row("replan", 3, "rendezvous", "proceed", 20.0, 30.0),  # changed after deciding
+            row("replan", 4, "error", None, None, None),
+            row("abort", 1, "abort", "abort", 5.0, 5.0),
+            row("abort", 2, "abort", "abort", 9.0, 9.0),
+            row("abort", 3, "rendezvous", "proceed", 20.0, 30.0),
+            row("none", 1, "rendezvous", "proceed", 20.0, None),
+            row("none", 2, "failure", "proceed", 20.0, None),
+            row("none", 3, "rendezvous", "proceed", 20.0, None),
+        ]
+    )
+    table = route_change_table(rows, ["mission.reroute", "seed"])
+    got = {
+        r["mission.reroute"]: (r["n"], r["changed"], r["delivered_k"], r["committed_miss_k"])
+        for r in table.to_dict("records")
+    }
+    assert got == {"replan": (2, 2, 1, 1), "abort": (2, 2, 0, 0), "none": (2, 0, 1, 0)}
+    assert table.set_index("mission.reroute").loc["none", "battery_failure_k"] == 1
+    text = format_route_changes(table, ["mission.reroute"], {"mission.reroute": {}})
+    assert "1/2 50%" in text and text.startswith("route changes:")
+    assert route_change_table(rows.assign(route_changed_s=None), ["mission.reroute"]).empty

@@ -171,3 +171,31 @@ def test_the_periodic_rerouting_drops_a_slower_route_for_the_faster_one():
     assert observations[-1].route_version == 1  # later asks find the same way: no change
     assert DETOUR["via_edge"] in old and DETOUR["via_edge"] not in world.route_edges
     assert len(world.route_edges) < len(old)
+
+
+def test_a_route_change_found_after_the_car_entered_its_next_edge_keeps_the_edges_driven():
+    # SUMO reports the new route from the car's edge now; the tracker's last fix may be on
+    # the edge before (the car crossed into the next edge in the step of the change)
+    from types import SimpleNamespace
+
+    from rdv_sumo.worlds.sumo.car import TrackedCar
+    from rdv_sumo.worlds.sumo.route import RouteTracker
+
+    old = SimpleNamespace(edges=("a", "b", "c", "d"))
+    built = []
+
+    def rebuild(edges):
+        built.append(edges)
+        return SimpleNamespace(edges=edges)
+
+    car = TrackedCar.__new__(TrackedCar)
+    car.vehicle_id, car.geometry, car.rebuild = "v", old, rebuild
+    car.tracker, car.route_version, car._route_id = RouteTracker(old, 0), 0, "r0"
+    sim = SimpleNamespace(
+        vehicle=SimpleNamespace(getRoute=lambda vid: ("b", "x", "d"), getRouteIndex=lambda vid: 0)
+    )
+    car._follow_route(sim, "r1")
+    assert built == [("a", "b", "x", "d")] and car.route_version == 1
+    assert car.tracker.index == 1
+    car._follow_route(sim, "r1")  # the same route id: nothing to follow
+    assert car.route_version == 1

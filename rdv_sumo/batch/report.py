@@ -642,6 +642,61 @@ def format_operating_curves(data: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def changed_before_decision(rows: pd.DataFrame) -> pd.Series:
+    """Per row: did the car's route change before the mission decided (or without a
+    decision)?  False where the rows predate route changes."""
+    if "route_changed_s" not in rows:
+        return pd.Series(False, index=rows.index)
+    changed = pd.to_numeric(rows["route_changed_s"], errors="coerce")
+    decided = pd.to_numeric(rows.get("decision_time_s"), errors="coerce")
+    return changed.notna() & (decided.isna() | (changed <= decided))
+
+
+def route_change_table(
+    rows: pd.DataFrame, by: Sequence[str], meta: dict[str, Any] | None = None
+) -> pd.DataFrame:
+    """Per group, over the seeds whose car changed route before the decision in any group
+    (so that a case without the change is read on the same seeds): missions, how many of
+    them changed route before the decision here, deliveries, committed misses and battery
+    failures, with Wilson intervals.  Empty when no route changed."""
+    ok = rows[rows["outcome"].fillna("error") != "error"]
+    early = changed_before_decision(ok)
+    if not early.any():
+        return pd.DataFrame()
+    seeds = set(ok.loc[early, "seed"])
+    on = ok[ok["seed"].isin(seeds)]
+    kind = on.apply(safety_outcome, axis=1)
+    records = []
+    for values, sub in split_groups(on, [k for k in by if k != "seed"], meta).frames:
+        rec: dict[str, Any] = dict(zip([k for k in by if k != "seed"], values))
+        rec.update(n=len(sub), changed=int(early.loc[sub.index].sum()))
+        for name in SAFETY:
+            k = int((kind.loc[sub.index] == name).sum())
+            rec[f"{name}_k"] = k
+            rec[f"{name}_lo"], rec[f"{name}_hi"] = wilson_interval(k, len(sub))
+        records.append(rec)
+    return pd.DataFrame.from_records(records)
+
+
+def format_route_changes(
+    table: pd.DataFrame, by: Sequence[str], labels: dict[str, dict[Any, str]]
+) -> str:
+    by = [k for k in by if k != "seed"]
+    header = [*by, "seeds", "changed", "delivered", "committed misses", "battery failures"]
+    lines = []
+    for r in table.to_dict("records"):
+        cells = [labels[k].get(r[k], _fmt_value(r[k])) for k in by]
+        cells += [str(r["n"]), str(r["changed"])]
+        for name in SAFETY:
+            cells.append(_rate_cell(r[f"{name}_k"], r["n"], r[f"{name}_lo"], r[f"{name}_hi"]))
+        lines.append(cells)
+    title = (
+        "route changes: the seeds whose car changed route before the decision in some "
+        "group, every group on them (changed: how many changed before the decision there)"
+    )
+    return title + "\n" + _render(header, lines, right=set(range(len(by), len(by) + 2)))
+
+
 def build_report(
     out_dir: str | Path,
     by: Sequence[str] | None = None,
@@ -702,6 +757,9 @@ def build_report(
                 "how often only one of the two delivered / failed"
             )
             parts.append(format_comparison(comparison, strata, labels, rkey))
+    changes = route_change_table(rows, keys, meta)
+    if not changes.empty:
+        parts.append(format_route_changes(changes, keys, labels))
     curves = None
     if BUDGET_KEY in keys:
         curves = operating_curve_data(rows, keys, labels)
@@ -721,6 +779,10 @@ def build_report(
         with atomic_path(rdir / "comparison.csv") as tmp:
             comparison.to_csv(tmp, index=False)
         files.append(rdir / "comparison.csv")
+    if not changes.empty:
+        with atomic_path(rdir / "route_changes.csv") as tmp:
+            changes.to_csv(tmp, index=False)
+        files.append(rdir / "route_changes.csv")
     if figures:
         from rdv_sumo.viz.report import rates_figure, rho_figure  # matplotlib only when drawn
 

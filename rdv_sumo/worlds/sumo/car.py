@@ -148,18 +148,22 @@ class TrackedCar:
         first, self._route_id = self._route_id is None, route_id
         if first or self.rebuild is None:
             return
-        k = self.tracker.index
         ahead = tuple(sim.vehicle.getRoute(self.vehicle_id))[
             sim.vehicle.getRouteIndex(self.vehicle_id) :
         ]
-        if ahead == self.geometry.edges[k:]:
-            return
-        if not ahead or ahead[0] != self.geometry.edges[k]:
+        edges = self.geometry.edges
+        try:  # the car's edge now: the tracker's, or one it has entered since its last fix
+            k = edges.index(ahead[0], self.tracker.index) if ahead else -1
+        except ValueError:
+            k = -1
+        if k < 0:
             raise WorldError(
-                f"car {self.vehicle_id!r} was given a route that does not start on its edge "
-                f"{self.geometry.edges[k]!r}: {ahead[:3]}…"
+                f"car {self.vehicle_id!r} was given a route from {ahead[:1]}, an edge its "
+                f"route does not reach from {edges[self.tracker.index]!r}"
             )
-        self.geometry = self.rebuild(self.geometry.edges[:k] + ahead)
+        if ahead == edges[k:]:
+            return
+        self.geometry = self.rebuild(edges[:k] + ahead)
         self.tracker = RouteTracker(self.geometry, k, self.tracker.last_fix)
         self.route_version += 1
 
