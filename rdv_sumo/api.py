@@ -805,6 +805,7 @@ def calibrate(
     fit_shape: bool = False,
     figures: bool = True,
     progress: bool = True,
+    route_changed: bool = False,
     **overrides: Any,
 ) -> CalibrationResult:
     """Coverage, PIT and CRPS of the predicted car position: on fresh seeds of a scenario,
@@ -822,6 +823,8 @@ def calibrate(
         fit_shape: also fit the residual shape of the calibrated model on these runs.
         figures: with `out`, also write reliability.png and pit.png.
         progress: show a progress bar while missions fly.
+        route_changed: score only the missions whose car changed route before they decided
+            (and decided on the new route), e.g. those of `sweeps/reroute.toml`.
         **overrides: scenario keys to change for a scenario target, as in `load_scenario`.
 
     Returns:
@@ -837,7 +840,12 @@ def calibrate(
         >>> cal = rs.calibrate("paper_high_risk", seeds=range(1000, 1020))  # doctest: +SKIP
         >>> cal.report["all_plans"]["coverage_95"]["coverage"]  # doctest: +SKIP
     """
-    from rdv_sumo.batch.calibrate import calibration_report, collect, read_runs
+    from rdv_sumo.batch.calibrate import (
+        calibration_report,
+        collect,
+        decided_on_a_changed_route,
+        read_runs,
+    )
     from rdv_sumo.batch.calibrate import fit_shape as fit
     from rdv_sumo.batch.run import default_workers, fly_seeds
     from rdv_sumo.mission.scenario import resolve_scenario_path
@@ -870,7 +878,10 @@ def calibrate(
             progress=progress,
         )
     try:
-        fc = collect(read_runs(runs))
+        found = read_runs(runs)
+        if route_changed:
+            found = (run for run in found if decided_on_a_changed_route(run[1]))
+        fc = collect(found)
         result = CalibrationResult(calibration_report(fc), fc.table)
         if fit_shape:
             result.shape = fit(fc)

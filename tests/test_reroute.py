@@ -68,14 +68,22 @@ def _capture_edge(world_net, x: float, y: float) -> str:
     return lane.getEdge().getID()
 
 
-@pytest.mark.sumo
-def test_a_detour_before_the_decision_is_replanned_and_met_on_the_new_route():
+@pytest.fixture(scope="module")
+def detoured():
+    """Seed 0 with DETOUR, re-planning (the default): the run, and the old route's edges."""
+    import rdv_sumo as rs
+
     scenario = _scenario()
     world = make_world(scenario, 0)
     old, net = world.route_edges, world.network.net
     world.close()
-    result = run_scenario(scenario, 0)
-    s, log = result.summary, pd.DataFrame(result.log)
+    return rs.run(scenario, seed=0, progress=False), old, net
+
+
+@pytest.mark.sumo
+def test_a_detour_before_the_decision_is_replanned_and_met_on_the_new_route(detoured):
+    run, old, net = detoured
+    s, log = run.summary, run.log
     assert s["outcome"] == "rendezvous", s["reason"]
     assert s["reroutes"] == 1
     changed = float(log.time_s[log.route_version == 1].min())
@@ -87,10 +95,24 @@ def test_a_detour_before_the_decision_is_replanned_and_met_on_the_new_route():
     capture = log[log.time_s == s["rendezvous_time_s"]].iloc[0]
     edge = _capture_edge(net, capture.car_x_m, capture.car_y_m)
     # scenario.json's route is the one driven, the new one
-    new = result.run_files["scenario.json"]["resolved"]["route_edges"]
+    new = run.result.run_files["scenario.json"]["resolved"]["route_edges"]
     assert DETOUR["via_edge"] in new
     assert edge in new and edge not in old, f"captured on {edge}"
     assert s["safety_violations"] == 0
+
+
+@pytest.mark.sumo
+def test_calibrate_scores_only_the_missions_that_decided_on_a_changed_route(detoured, tmp_path):
+    import rdv_sumo as rs
+
+    run, _, _ = detoured
+    run.save(tmp_path / "detoured", figures=False)
+    rs.run(BERLIN, seed=0, progress=False).save(tmp_path / "unchanged", figures=False)
+    every = rs.calibrate(tmp_path, figures=False)
+    changed = rs.calibrate(tmp_path, figures=False, route_changed=True)
+    assert set(every.forecasts["run"]) == {"detoured", "unchanged"}
+    assert set(changed.forecasts["run"]) == {"detoured"}
+    assert changed.forecasts["at_decision"].sum() == 1
 
 
 @pytest.mark.sumo

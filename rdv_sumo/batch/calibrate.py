@@ -88,6 +88,12 @@ def read_runs(folder: str | Path) -> Iterator[tuple[str, dict[str, Any], pd.Data
         yield name, summary, pd.read_parquet(run / "log.parquet")
 
 
+def decided_on_a_changed_route(summary: dict[str, Any]) -> bool:
+    """The mission's car changed route before it decided, and it decided on the new route."""
+    changed, decided = summary.get("route_changed_s"), summary.get("decision_time_s")
+    return changed is not None and decided is not None and changed < decided
+
+
 def forecasts_of_run(name: str, summary: dict[str, Any], log: pd.DataFrame) -> pd.DataFrame:
     """The scoreable forecasts of one run (see the module docstring)."""
     if log.empty or summary.get("outcome") == "error":

@@ -47,6 +47,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         fit_shape=args.fit_shape,
         figures=not args.no_figures,
         progress=not args.no_progress,
+        route_changed=args.route_changed,
         **dict(args.set),
     )
     if result.shape is not None:
@@ -93,6 +94,11 @@ def add_cli(
         default=None,
         metavar="DIR",
         help="where missions and results go (default: runs/calibrate-NAME, or the folder given)",
+    )
+    p.add_argument(
+        "--route-changed",
+        action="store_true",
+        help="score only the missions whose car changed route before they decided",
     )
     p.add_argument("--workers", type=int, default=None, help="parallel missions (default: CPUs)")
     p.add_argument("--no-figures", action="store_true", help="no reliability and PIT figures")
