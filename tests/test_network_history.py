@@ -22,7 +22,6 @@ from rdv_sumo.history.network import (
     route_cells,
     write_table,
 )
-from rdv_sumo.history.network_make import _add_step
 from rdv_sumo.worlds.sumo.route import EdgeSpan, JunctionSpan
 
 BIN_M = 20.0
@@ -118,7 +117,7 @@ def test_fallbacks_the_edge_mean_then_the_speed_limit_walk() -> None:
     route = make_route()
     table = table_of(lambda e, j, tb: 4.0 if (e, j) == ("e0", 9) else 10.0, route)
     sparse = table.frame.copy()
-    sparse.loc[(sparse["edge"] == "e0") & (sparse["bin"] == 9), ["count", "time_s"]] = 5  # too few
+    sparse.loc[(sparse["edge"] == "e0") & (sparse["bin"] == 9), "count"] = 5  # too few
     sparse = sparse[sparse["edge"] != "e2"]  # never driven
     table = NetworkTable(sparse.reset_index(drop=True), table.meta)
     composed = compose(route, table, depart_theta_m=0.0)
@@ -252,60 +251,3 @@ def test_the_routes_own_movement_comes_first() -> None:
     expected = (route.length_m - 40.0) / 10.0 + 20.0 / 2.0 + 20.0 / 5.0
     assert composed.travel_time_s == pytest.approx(expected, abs=1e-9)
     assert composed.sources["movement"] == 2
-
-
-def _stop_line_trajectory(phase, dt=1.0):
-    """Euler: x_k = x_{k-1} + v_k dt; 13 m/s, braking at 4.5 m/s² to stand at x = 99 m for
-    20 s, then 2.6 m/s² back to 13 m/s; the first step at a random phase."""
-    xs, vs, x, v, stood = [], [], -30.0 + phase * 13.0, 13.0, 0.0
-    for _ in range(1000):
-        if x >= 200.0:
-            break
-        gap = 99.0 - x
-        if stood < 20.0 and gap > 0.01:
-            v = min(13.0, np.sqrt(2 * 4.5 * max(gap - v * dt / 2, 0.0)), gap / dt)
-        elif stood < 20.0:
-            v, stood = 0.0, stood + dt
-        else:
-            v = min(13.0, v + 2.6 * dt)
-        x += v * dt
-        xs.append(x), vs.append(v)
-    return np.array(xs), np.array(vs)
-
-
-def _exact_bin_times(xs, vs, bins):
-    out = np.zeros(len(bins) - 1)
-    for x0, x1, v in zip(xs[:-1], xs[1:], vs[1:]):
-        for j in range(len(bins) - 1):
-            lo, hi = max(x0, bins[j]), min(x1, bins[j + 1])
-            if v > 0 and hi > lo:
-                out[j] += (hi - lo) / v
-            elif v == 0 and bins[j] <= x1 < bins[j + 1]:
-                out[j] += 1.0
-    return out
-
-
-def test_split_pieces_give_each_bin_its_exact_time():
-    """A car approaching a stop line (13 m/s, brakes, stands 20 s, starts again) on Euler
-    steps of 1 s at random phases: each step's piece split over the 20 m bins it covers gives
-    every bin the cars' exact time in it; binning the step's end point with the step's speed
-    (`add`) makes the stop line's bin too fast."""
-    rng = np.random.default_rng(0)
-    new = SpeedAccumulator(["e"], [200.0], bin_m=20.0, time_bins_s=(0.0,))
-    old = SpeedAccumulator(["e"], [200.0], bin_m=20.0, time_bins_s=(0.0,))
-    bins = np.arange(0.0, 201.0, 20.0)
-    truth = np.zeros(10)
-    for phase in rng.uniform(0, 1, 400):
-        xs, vs = _stop_line_trajectory(phase)
-        keep = (xs >= 0) & (xs < 200)
-        xs, vs = xs[keep], vs[keep]
-        truth += _exact_bin_times(xs, vs, bins)
-        e = np.zeros(len(xs), dtype=np.int64)
-        _add_step(new, e[:-1], xs[:-1], e[1:], xs[1:], vs[1:], 0.0, 1.0, np.array([200.0]))
-        old.add(e[1:], xs[1:], vs[1:], 0.0)
-    f_new, f_old = new.frame(), old.frame()
-    t_new = 20.0 / f_new["mean_mps"].to_numpy() * 400
-    t_old = 20.0 / f_old["mean_mps"].to_numpy() * 400
-    stop_bin = 4  # [80, 100): the car brakes and stands here
-    assert abs(t_new[stop_bin] / truth[stop_bin] - 1) < 0.02
-    assert t_old[stop_bin] < 0.95 * truth[stop_bin]  # the current estimator: too fast

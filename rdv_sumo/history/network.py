@@ -2,21 +2,17 @@
 
 Pure numpy/pandas (no SUMO): the SUMO side (`rdv_sumo.history.network_make`) feeds samples in.
 
-The table.  Per (edge, position bin, time-of-day bin): the number of pieces, the vehicle-seconds
-spent there (`time_s`), the mean speed and its spread (the time-weighted population standard
-deviation, so that partial tables merge exactly).  A *piece* is what one vehicle drove in one
-SUMO step on one edge (internal junction edges included), from its lane position at the step
-before to its lane position now, at the step's speed: SUMO's Euler update moves a car at one
-speed through a step, so the piece is split over the position bins it covers, each bin getting
-its length and its time (length / speed); a standing car gives its bin the whole step.  A bin's
-mean speed is then Σ distance / Σ time over the cars that crossed it, and bin length / mean is
-their mean time to cross it (stops at a light's queue included).  (Binning each step's end
-point with the step's speed instead credits the whole step to the bin the car ends it in: the
-bin where cars brake for a stop line then gets their faster approach speed.)  On a normal edge
-a piece counts twice: for the edge, and for the edge's *movement* towards the vehicle's next
-route edge, whose rows are named `movement_id(edge, next_edge)` ("edge>next").  Position bins
-are [j·bin_m, (j + 1)·bin_m) along the edge, the last one running to the edge's end; time bins
-are [time_bins_s[i], time_bins_s[i + 1]) of SUMO time, the last one open.
+The table.  Per (edge, position bin, time-of-day bin): the number of samples, their mean speed
+and its spread (population standard deviation, ddof = 0, so that partial tables merge exactly).
+A *sample* is one vehicle in one SUMO step: its edge (internal junction edges included), its
+position along the lane (m, SUMO lane-length units) and its speed (m/s).  On a normal edge it
+counts twice: for the edge, and for the edge's *movement* towards the vehicle's next route
+edge, whose rows are named `movement_id(edge, next_edge)` ("edge>next").  Position bins are
+[j·bin_m, (j + 1)·bin_m) along the edge, the last one running to the edge's end; time bins are
+[time_bins_s[i], time_bins_s[i + 1]) of SUMO time, the last one open.  Because every vehicle is
+sampled once per step, the samples in a bin weigh each car by the time it spent there, so the
+bin's mean speed is Σ distance / Σ time over the cars that crossed it, and bin length / mean is
+their mean time to cross it (stops at a light's queue included).
 
 Composing a route's profile (`compose_route_profile`).  The route is walked cell by cell from
 the car's departure θ: a cell is the part of a route edge that one position bin covers (θ =
@@ -56,8 +52,8 @@ from rdv_sumo.core.profile import HistoricalProfile, TabulatedProfile
 from rdv_sumo.errors import UserError
 from rdv_sumo.outputs import read_parquet_with_header, write_parquet_with_header
 
-FORMAT = "rdv_sumo.network_history/1"  # time_s is optional: absent, a sample is 1 s
-MODEL_VERSION = 3
+FORMAT = "rdv_sumo.network_history/1"
+MODEL_VERSION = 2
 """Bumped whenever what a table holds or how it is measured changes: it is part of the cache key."""
 
 METADATA_KEY = b"rdv_sumo.network_history"
@@ -65,7 +61,7 @@ DEFAULT_BIN_M = 20.0
 MAX_BIN_M = 25.0  # coarser bins smear a light's queue over the approach
 DEFAULT_MIN_SAMPLES = 30
 MIN_SPEED_MPS = 0.5
-TABLE_COLUMNS = ("edge", "bin", "time_bin", "count", "mean_mps", "std_mps", "time_s")
+TABLE_COLUMNS = ("edge", "bin", "time_bin", "count", "mean_mps", "std_mps")
 _SCHEMA = pa.schema(
     [
         ("edge", pa.string()),
@@ -74,7 +70,6 @@ _SCHEMA = pa.schema(
         ("count", pa.int64()),
         ("mean_mps", pa.float64()),
         ("std_mps", pa.float64()),
-        ("time_s", pa.float64()),
     ]
 )
 
@@ -137,9 +132,8 @@ class SpeedAccumulator:
         self.offset = np.concatenate([[0], np.cumsum(self.bins_per_edge)[:-1]])
         size = int(self.bins_per_edge.sum()) * len(self.time_bins_s)
         self.count = np.zeros(size, dtype=np.int64)
-        self.time = np.zeros(size)  # vehicle-seconds in the bin
-        self.dist = np.zeros(size)  # vehicle-metres driven in the bin
-        self.sum_sq = np.zeros(size)  # Σ v² · time
+        self.sum = np.zeros(size)
+        self.sum_sq = np.zeros(size)
 
     def add(
         self,
@@ -147,72 +141,29 @@ class SpeedAccumulator:
         pos_m: np.ndarray,
         speed_mps: np.ndarray,
         time_s: np.ndarray | float,
-        step_s: float = 1.0,
     ) -> None:
-        """Add point samples: each counts `step_s` seconds at its speed in the bin of its
-        position (edge indices into `edges`, lane positions m, speeds m/s, SUMO times s).  This
-        is biased where the speed changes within a step's travel (see `add_pieces`)."""
+        """Add samples: edge indices (into `edges`), lane positions (m), speeds (m/s) and SUMO
+        times (s; one time for all is fine)."""
         e = np.asarray(edge_index, dtype=np.int64)
         if e.size == 0:
             return
-        p = np.asarray(pos_m, dtype=float)
-        v = np.broadcast_to(np.asarray(speed_mps, dtype=float), e.shape)
-        self._bin(e, p, np.full(e.shape, float(step_s)), v * step_s, v * v * step_s, time_s)
-
-    def add_pieces(
-        self,
-        edge_index: np.ndarray,
-        from_m: np.ndarray,
-        to_m: np.ndarray,
-        speed_mps: np.ndarray,
-        time_s: np.ndarray | float,
-        step_s: float,
-    ) -> None:
-        """Add what vehicles drove in one step: on edge `edge_index` from lane position
-        `from_m` to `to_m` at the step's speed (SUMO's Euler update moves a car at one speed
-        through a step).  The piece is split over the position bins it covers, each bin getting
-        its length and its time (length / speed), so that a bin's Σ distance / Σ time is exactly
-        the cars' time in it; a standing car (speed 0) gives its bin `step_s` seconds.  (Binning
-        the step's end point with the step's speed instead credits a stop line's bin with the
-        faster speed of the cars' approach: 3-5 % of a route's time on Berlin.)"""
-        e = np.asarray(edge_index, dtype=np.int64)
-        if e.size == 0:
-            return
-        x1 = np.asarray(to_m, dtype=float)
-        x0 = np.minimum(np.asarray(from_m, dtype=float), x1)
-        v = np.asarray(speed_mps, dtype=float)
-        t_at = np.broadcast_to(np.asarray(time_s, dtype=float), e.shape)
-        last = self.bins_per_edge[e] - 1
-        j0 = np.clip(np.floor(x0 / self.bin_m).astype(np.int64), 0, last)
-        j1 = np.clip(np.floor(x1 / self.bin_m).astype(np.int64), 0, last)
-        moving = v > 1e-9
-        for k in range(int((j1 - j0).max()) + 1):
-            j = j0 + k
-            lo = np.maximum(x0, j * self.bin_m)
-            hi = np.where(j == last, x1, np.minimum(x1, (j + 1) * self.bin_m))
-            d = np.where(moving, np.maximum(hi - lo, 0.0), 0.0)
-            t = np.where(moving, d / np.where(moving, v, 1.0), float(step_s))
-            keep = (j <= j1) & np.where(moving, d > 0, k == 0)
-            if keep.any():
-                self._bin_index(e[keep], j[keep], t[keep], d[keep], (v * v * t)[keep], t_at[keep])
-
-    def _bin(self, e, pos, t, d, sq, time_s) -> None:
-        j = np.clip(np.floor(pos / self.bin_m).astype(np.int64), 0, self.bins_per_edge[e] - 1)
-        self._bin_index(e, j, t, d, sq, np.broadcast_to(time_s, e.shape))
-
-    def _bin_index(self, e, j, t, d, sq, time_s) -> None:
-        tb = time_bin_index(self.time_bins_s, time_s)
+        j = np.clip(
+            np.floor(np.asarray(pos_m, dtype=float) / self.bin_m).astype(np.int64),
+            0,
+            self.bins_per_edge[e] - 1,
+        )
+        tb = time_bin_index(self.time_bins_s, np.broadcast_to(time_s, e.shape))
         key = (self.offset[e] + j) * len(self.time_bins_s) + tb
+        v = np.asarray(speed_mps, dtype=float)
         n = len(self.count)
         self.count += np.bincount(key, minlength=n)
-        self.time += np.bincount(key, weights=t, minlength=n)
-        self.dist += np.bincount(key, weights=d, minlength=n)
-        self.sum_sq += np.bincount(key, weights=sq, minlength=n)
+        self.sum += np.bincount(key, weights=v, minlength=n)
+        self.sum_sq += np.bincount(key, weights=v * v, minlength=n)
 
     def frame(self) -> pd.DataFrame:
         """The bins with samples, as TABLE_COLUMNS, sorted by edge id, bin and time bin."""
         nt = len(self.time_bins_s)
-        (keys,) = np.nonzero(self.time > 0)
+        (keys,) = np.nonzero(self.count)
         cell, tb = np.divmod(keys, nt)
         edge = np.searchsorted(self.offset, cell, side="right") - 1
         frame = _stats_frame(
@@ -220,20 +171,16 @@ class SpeedAccumulator:
             cell - self.offset[edge],
             tb,
             self.count[keys],
-            self.time[keys],
-            self.dist[keys],
+            self.sum[keys],
             self.sum_sq[keys],
         )
         return frame.sort_values(["edge", "bin", "time_bin"], kind="stable", ignore_index=True)
 
 
-def _stats_frame(edge, bin_, time_bin, count, time_s, dist, total_sq) -> pd.DataFrame:
-    """Rows from the sums: samples, vehicle-seconds, vehicle-metres and Σ v²·t per bin; the
-    mean is Σ distance / Σ time, the spread the time-weighted one of the speeds."""
+def _stats_frame(edge, bin_, time_bin, count, total, total_sq) -> pd.DataFrame:
     count = np.asarray(count, dtype=np.int64)
-    time_s = np.asarray(time_s, dtype=float)
-    mean = np.asarray(dist, dtype=float) / time_s
-    var = np.maximum(np.asarray(total_sq, dtype=float) / time_s - mean**2, 0.0)
+    mean = np.asarray(total, dtype=float) / count
+    var = np.maximum(np.asarray(total_sq, dtype=float) / count - mean**2, 0.0)
     return pd.DataFrame(
         {
             "edge": pd.Series(edge, dtype=object),
@@ -242,40 +189,25 @@ def _stats_frame(edge, bin_, time_bin, count, time_s, dist, total_sq) -> pd.Data
             "count": count,
             "mean_mps": mean,
             "std_mps": np.sqrt(var),
-            "time_s": time_s,
         }
     )
 
 
 def merge_frames(frames: Sequence[pd.DataFrame]) -> pd.DataFrame:
-    """Tables of the same bins (e.g. one per SUMO run) as one, exactly as if binned together
-    (weighted by the bins' vehicle-seconds)."""
-    frames = [_with_time(f) for f in frames if not f.empty]
+    """Tables of the same bins (e.g. one per SUMO run) as one, exactly as if binned together."""
+    frames = [f for f in frames if not f.empty]
     if not frames:
-        return _stats_frame([], [], [], [], [], [], [])
+        return _stats_frame([], [], [], [], [], [])
     both = pd.concat(frames, ignore_index=True)
-    t = both["time_s"].to_numpy(dtype=float)
+    n = both["count"].to_numpy(dtype=float)
     both = both.assign(
-        _d=t * both["mean_mps"], _sq=t * (both["std_mps"] ** 2 + both["mean_mps"] ** 2)
+        _sum=n * both["mean_mps"], _sq=n * (both["std_mps"] ** 2 + both["mean_mps"] ** 2)
     )
     g = both.groupby(["edge", "bin", "time_bin"], sort=True).agg(
-        count=("count", "sum"), time_s=("time_s", "sum"), _d=("_d", "sum"), _sq=("_sq", "sum")
+        count=("count", "sum"), _sum=("_sum", "sum"), _sq=("_sq", "sum")
     )
     g = g.reset_index()
-    return _stats_frame(
-        g["edge"], g["bin"], g["time_bin"], g["count"], g["time_s"], g["_d"], g["_sq"]
-    )
-
-
-def _with_time(frame: pd.DataFrame, step_s: float = 1.0) -> pd.DataFrame:
-    """A frame with its bins' vehicle-seconds: a table of model version < 3 has none, each of
-    its samples was one step."""
-    by_count = frame["count"].to_numpy(dtype=float) * step_s
-    if "time_s" not in frame.columns:
-        return frame.assign(time_s=by_count)
-    time_s = frame["time_s"].to_numpy(dtype=float)
-    missing = ~np.isfinite(time_s)
-    return frame.assign(time_s=np.where(missing, by_count, time_s)) if missing.any() else frame
+    return _stats_frame(g["edge"], g["bin"], g["time_bin"], g["count"], g["_sum"], g["_sq"])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -295,8 +227,7 @@ class NetworkTable:
     _edges: dict = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        f = _with_time(self.frame, float(self.meta.get("time_step_s", 1.0)))
-        object.__setattr__(self, "frame", f)
+        f = self.frame
         cells = {
             (e, int(b), int(t)): (int(n), float(m), float(s))
             for e, b, t, n, m, s in zip(
@@ -304,15 +235,14 @@ class NetworkTable:
             )
         }
         pooled = merge_frames([f.assign(bin=0)]) if not f.empty else f
-        edges = {  # (count, mean, std, vehicle-seconds): pooled by time
-            (e, int(t)): (int(n), float(m), float(s), float(ts))
-            for e, t, n, m, s, ts in zip(
+        edges = {
+            (e, int(t)): (int(n), float(m), float(s))
+            for e, t, n, m, s in zip(
                 pooled["edge"],
                 pooled["time_bin"],
                 pooled["count"],
                 pooled["mean_mps"],
                 pooled["std_mps"],
-                pooled["time_s"],
             )
         }
         object.__setattr__(self, "_cells", cells)
@@ -332,20 +262,20 @@ class NetworkTable:
 
     def edge(self, edge: str, time_bin: int) -> tuple[int, float, float]:
         """(count, mean, std) of all an edge's bins together in one time bin."""
-        return self._edges.get((edge, int(time_bin)), (0, math.nan, math.nan, 0.0))[:3]
+        return self._edges.get((edge, int(time_bin)), (0, math.nan, math.nan))
 
     def edges(self, edge_ids: Sequence[str], time_bin: int) -> tuple[int, float, float]:
         """(count, mean, std) of several edges pooled (a junction's internal edges)."""
-        rows = [self._edges.get((e, int(time_bin))) for e in edge_ids]
-        rows = [r for r in rows if r is not None and r[0] > 0]
+        rows = [self.edge(e, time_bin) for e in edge_ids]
+        rows = [r for r in rows if r[0] > 0]
         if not rows:
             return 0, math.nan, math.nan
-        w = np.array([r[3] for r in rows], dtype=float)  # by vehicle-seconds, as merged
+        n = np.array([r[0] for r in rows], dtype=float)
         m = np.array([r[1] for r in rows])
         s = np.array([r[2] for r in rows])
-        mean = float(np.sum(w * m) / w.sum())
-        var = float(np.sum(w * (s**2 + m**2)) / w.sum() - mean**2)
-        return int(sum(r[0] for r in rows)), mean, math.sqrt(max(var, 0.0))
+        mean = float(np.sum(n * m) / n.sum())
+        var = float(np.sum(n * (s**2 + m**2)) / n.sum() - mean**2)
+        return int(n.sum()), mean, math.sqrt(max(var, 0.0))
 
 
 def write_table(path: pathlib.Path, table: NetworkTable) -> None:
@@ -369,7 +299,7 @@ def read_table(path: pathlib.Path) -> NetworkTable:
             f"{path} has network table format {meta.get('format')!r}; this version reads "
             f"{FORMAT!r}: {how}"
         )
-    frame = _with_time(arrow.to_pandas(), float(meta.get("time_step_s", 1.0)))
+    frame = arrow.to_pandas()
     frame["edge"] = frame["edge"].astype(object)
     return NetworkTable(frame[list(TABLE_COLUMNS)], meta)
 

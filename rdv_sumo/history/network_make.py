@@ -190,14 +190,8 @@ def measure_run(request: TableRequest, run_seed: int) -> pd.DataFrame:
                 time_bins_s=request.time_bins_s,
             )
             index = acc.index
-            length_of = np.array(
-                [lengths[e] for e in edges] + [lengths[e] for e, _ in moves], dtype=float
-            )
             # the move index of each vehicle's route position (its route is fixed: no rerouting)
             turns: dict[str, tuple[int, ...]] = {}
-            # each vehicle's (edge index, lane position, move index) at the previous step
-            last: dict[str, tuple[int, float, int]] = {}
-            step_s = float(request.time_step_s)
 
             def follow(vid: str) -> None:
                 route = sim.vehicle.getRoute(vid)
@@ -217,6 +211,7 @@ def measure_run(request: TableRequest, run_seed: int) -> pd.DataFrame:
                     e = np.fromiter((index[r[road]] for _, r in rows), np.int64, n)
                     p = np.fromiter((r[pos] for _, r in rows), float, n)
                     v = np.fromiter((r[speed] for _, r in rows), float, n)
+                    acc.add(e, p, v, now)
                     # on a junction the route index still names the edge before it: no move
                     m = np.fromiter(
                         (
@@ -226,15 +221,8 @@ def measure_run(request: TableRequest, run_seed: int) -> pd.DataFrame:
                         np.int64,
                         n,
                     )
-                    before = [last.get(vid, (-1, 0.0, -1)) for vid, _ in rows]
-                    e0 = np.fromiter((b[0] for b in before), np.int64, n)
-                    p0 = np.fromiter((b[1] for b in before), float, n)
-                    m0 = np.fromiter((b[2] for b in before), np.int64, n)
-                    _add_step(acc, e0, p0, e, p, v, now, step_s, length_of)
-                    _add_step(acc, e0, p0, e, p, v, now, step_s, length_of, m0, m)
-                    last = {
-                        vid: (int(e[i]), float(p[i]), int(m[i])) for i, (vid, _) in enumerate(rows)
-                    }
+                    on = m >= 0
+                    acc.add(m[on], p[on], v[on], now)
                 sim.simulationStep()
                 for vid in sim.simulation.getDepartedIDList():
                     follow(vid)
@@ -245,42 +233,6 @@ def measure_run(request: TableRequest, run_seed: int) -> pd.DataFrame:
         except Exception as exc:  # libsumo TraCIException: SUMO itself failed
             raise WorldError(f"SUMO failed in network table run (seed {run_seed}): {exc}") from None
     return acc.frame()
-
-
-def _add_step(
-    acc: SpeedAccumulator,
-    edge0: np.ndarray,
-    pos0: np.ndarray,
-    edge1: np.ndarray,
-    pos1: np.ndarray,
-    speed: np.ndarray,
-    now: float,
-    step_s: float,
-    length_of: np.ndarray,
-    row0: np.ndarray | None = None,
-    row1: np.ndarray | None = None,
-) -> None:
-    """The step each vehicle drove, from edge `edge0` at lane position `pos0` to (`edge1`,
-    `pos1`) at `speed`, as pieces credited to the table rows `row0` / `row1` (default the
-    edges; a movement's rows, < 0 for none).  On the same edge: [pos0, pos1]; onto a new one:
-    the rest of the old edge [pos0, its length] and [0, pos1] of the new (an internal lane
-    crossed wholly within the step gets nothing).  A vehicle not seen the step before
-    (edge0 < 0: it was inserted in this step) has driven nothing yet."""
-    row0 = edge0 if row0 is None else row0
-    row1 = edge1 if row1 is None else row1
-    seen = edge0 >= 0
-    same = seen & (edge0 == edge1) & (row1 >= 0)
-    enter = seen & (edge0 != edge1) & (row1 >= 0)
-    leave = seen & (edge0 != edge1) & (row0 >= 0)
-    old_end = length_of[np.where(leave, edge0, 0)]
-    acc.add_pieces(
-        np.concatenate([row1[same], row1[enter], row0[leave]]),
-        np.concatenate([pos0[same], np.zeros(int(enter.sum())), pos0[leave]]),
-        np.concatenate([pos1[same], pos1[enter], np.maximum(old_end[leave], pos0[leave])]),
-        np.concatenate([speed[same], speed[enter], speed[leave]]),
-        now,
-        step_s,
-    )
 
 
 def _run_file(folder: pathlib.Path, run: int) -> pathlib.Path:
@@ -514,11 +466,9 @@ def validate_table(
                         departed,
                         # the last sample is a step short of the end: arrival is the step after
                         float(t[-1] + request.time_step_s) if arrived_ok and len(t) else math.nan,
-                        # a car stands still in the step SUMO inserts it (the mission's clock
-                        # offset): the composed profile starts moving one step after departure
-                        composed.travel_time_s + request.time_step_s,
+                        composed.travel_time_s,
                         limits_route.travel_time_s,
-                        _theta_rms(composed, t - request.time_step_s, th) if len(t) else math.nan,
+                        _theta_rms(composed, t, th) if len(t) else math.nan,
                         _theta_rms(limits_route, t, th) if len(t) else math.nan,
                     )
                 )
