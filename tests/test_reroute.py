@@ -221,3 +221,17 @@ def test_a_route_change_found_after_the_car_entered_its_next_edge_keeps_the_edge
     assert car.tracker.index == 1
     car._follow_route(sim, "r1")  # the same route id: nothing to follow
     assert car.route_version == 1
+
+
+@pytest.mark.sumo
+def test_a_detour_after_the_decision_is_followed_or_given_up():
+    # 58 s after its departure the car is sent off along 142575691#0: after the decision
+    # (25 s into the mission, the car 56 s out), before the capture
+    late = {"sumo.target.detour": [{"at_s": 58.0, "via_edge": "142575691#0"}]}
+    s = run_scenario(load_scenario(BERLIN, late), 0).summary
+    assert s["decision"] == "proceed" and s["route_changed_s"] > s["decision_time_s"]
+    assert s["outcome"] == "rendezvous" and s["safety_violations"] == 0
+    s = run_scenario(load_scenario(BERLIN, {**late, "mission.reroute": "abort"}), 0).summary
+    assert s["decision"] == "proceed" and s["outcome"] == "abort"
+    assert s["reason"].startswith("route changed") and s["rendezvous_time_s"] is None
+    assert np.hypot(*(np.asarray(s["final_position_m"]) - scenario_abort_m())) <= 1.0
