@@ -178,6 +178,17 @@ def make_and_write_table(
     return table, out
 
 
+def limits_under_way(world: Any, obs: Observation, geometry: Any = None) -> TabulatedProfile:
+    """The speed-limit walk of the world's route (or `geometry`) from where `obs` has the car:
+    its measured θ and speed, at its car time."""
+    return world.default_profile(
+        geometry,
+        from_theta_m=obs.theta_meas_m,
+        speed_mps=max(obs.theta_dot_meas_mps, 0.0),
+        car_time_s=obs.car_time_s,
+    )
+
+
 def compose_for_world(
     scenario: Scenario,
     world: Any,
@@ -203,17 +214,11 @@ def compose_for_world(
             clock_offset_s=world.time_step_s,
         )
     else:
-        speed = max(under_way.theta_dot_meas_mps, 0.0)
         start = dict(
             depart_time_s=under_way.world_time_s,
             depart_theta_m=under_way.theta_meas_m,
-            fallback=world.default_profile(
-                geometry,
-                from_theta_m=under_way.theta_meas_m,
-                speed_mps=speed,
-                car_time_s=under_way.car_time_s,
-            ),
-            depart_speed_mps=speed,
+            fallback=limits_under_way(world, under_way, geometry),
+            depart_speed_mps=max(under_way.theta_dot_meas_mps, 0.0),
             clock_offset_s=under_way.car_time_s,
         )
     composed = compose_route_profile(geometry, table, accel_mps2=cfg.drivers.accel_mps2, **start)

@@ -18,6 +18,11 @@ from rdv_sumo.core.planner import RendezvousPlanner
 from rdv_sumo.core.profile import HistoricalProfile, TabulatedProfile, splice_profiles
 from rdv_sumo.core.regression import Psi
 from rdv_sumo.mission.loop import Rerouter
+from rdv_sumo.mission.network_profiles import (
+    compose_for_world,
+    limits_under_way,
+    table_for_mission,
+)
 from rdv_sumo.mission.scenario import Scenario
 from rdv_sumo.worlds.base import Observation, World
 
@@ -44,12 +49,6 @@ def make_rerouter(
 def _profile_under_way(scenario: Scenario, world: World, obs: Observation) -> TabulatedProfile:
     """θ̇_h(t) of the world's (new) route from where `obs` has the car."""
     if scenario.history.kind == "network":
-        from rdv_sumo.mission.network_profiles import compose_for_world, table_for_mission
-
         table, _ = table_for_mission(scenario, world, progress=False)
         return compose_for_world(scenario, world, table, under_way=obs)
-    return world.default_profile(  # type: ignore[call-arg]
-        from_theta_m=obs.theta_meas_m,
-        speed_mps=max(obs.theta_dot_meas_mps, 0.0),
-        car_time_s=obs.car_time_s,
-    )
+    return limits_under_way(world, obs)

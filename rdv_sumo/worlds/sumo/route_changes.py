@@ -33,11 +33,16 @@ def check_detours(network: SumoNetwork, detours: Sequence[DetourConfig]) -> None
             )
 
 
+def _normal_edge(sim: Any, vehicle_id: str) -> str | None:
+    """The edge the car is on; None inside a junction, where SUMO cannot route it from."""
+    road = sim.vehicle.getRoadID(vehicle_id)
+    return None if not road or road.startswith(":") else road
+
+
 def reroute_by_travel_time(sim: Any, vehicle_id: str) -> bool:
     """SUMO's router on the current travel times, from the car's edge to its destination;
     False (nothing done) inside a junction."""
-    road = sim.vehicle.getRoadID(vehicle_id)
-    if not road or road.startswith(":"):
+    if _normal_edge(sim, vehicle_id) is None:
         return False
     sim.vehicle.rerouteTraveltime(vehicle_id)
     return True
@@ -46,8 +51,8 @@ def reroute_by_travel_time(sim: Any, vehicle_id: str) -> bool:
 def apply_detour(sim: Any, vehicle_id: str, detour: DetourConfig) -> bool:
     """Send the car on `detour` now; False (nothing done) while it is inside a junction, where
     SUMO cannot route it from, so that the caller tries again next step."""
-    road = sim.vehicle.getRoadID(vehicle_id)
-    if not road or road.startswith(":"):
+    road = _normal_edge(sim, vehicle_id)
+    if road is None:
         return False
     what = f"detour at {detour.at_s:g} s " + (
         f"via {detour.via_edge!r}" if detour.via_edge is not None else f"to {detour.to_edge!r}"
